@@ -1,0 +1,46 @@
+"""Environments by name: ``make("car")``. A new benchmark is one module plus one entry here."""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable
+
+from nsrl.envs.base import Env, EnvError
+
+# name -> "module:Class"; imported lazily so that importing nsrl stays cheap.
+_REGISTRY: dict[str, str] = {
+    "car": "nsrl.envs.car:Car",
+}
+_INSTANCES: dict[str, Env] = {}
+
+
+def register(name: str, target: str | Callable[[], Env]) -> None:
+    """Register an environment under ``name`` (a ``"module:Class"`` path or a factory)."""
+    if callable(target):
+        _INSTANCES.pop(name, None)
+        _FACTORIES[name] = target
+    else:
+        _REGISTRY[name] = target
+
+
+_FACTORIES: dict[str, Callable[[], Env]] = {}
+
+
+def names() -> list[str]:
+    """Names of all registered environments."""
+    return sorted(set(_REGISTRY) | set(_FACTORIES))
+
+
+def make(name: str) -> Env:
+    """The (shared, stateless) environment registered under ``name``."""
+    if name in _INSTANCES:
+        return _INSTANCES[name]
+    if name in _FACTORIES:
+        env = _FACTORIES[name]()
+    elif name in _REGISTRY:
+        module, cls = _REGISTRY[name].split(":")
+        env = getattr(importlib.import_module(module), cls)()
+    else:
+        raise EnvError(f"unknown environment {name!r}; known: {', '.join(names())}")
+    _INSTANCES[name] = env
+    return env
