@@ -73,6 +73,8 @@ class Env(abc.ABC):
     """
 
     name: str = ""
+    #: Gymnasium id under which the adapter registers this env (e.g. "nsrl/Car-v0")
+    gym_id: str = ""
     state_names: tuple[str, ...] = ()
     feature_names: tuple[str, ...] = ()
     action_names: tuple[str, ...] = ()

@@ -74,6 +74,7 @@ class Car(Env):
     """Parallel-parking retrieval, state (x, y, θ); parameter ``d`` = front car's centre y."""
 
     name = "car"
+    gym_id = "nsrl/Car-v0"
     state_names = ("x", "y", "theta")
     feature_names = ("x", "y", "5theta", "d1", "d2")
     action_names = ("v", "w")
