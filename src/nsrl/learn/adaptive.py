@@ -1,0 +1,325 @@
+"""Adaptive teaching: the teacher–student loop of thesis eqs. 5.9–5.10 (§5.4–5.5).
+
+Each iteration:
+
+1. sample reference traces from the probabilistic student for every teacher's initial state
+   (§5.5.2; none in the first iteration, which is plain trajectory optimization);
+2. optimize all teachers at once by gradient on −λ·L(τ) + log p(τ | π) (eq. 5.9);
+3. replay the teachers at the base step and cut them into segments;
+4. fit the student by EM and greedy guard synthesis (eq. 5.10 via eqs. 5.11–5.15, Alg. 1);
+5. evaluate the deterministic student on a fixed validation set of training episodes.
+
+Stopping and restarts follow the authors' code (reference §2.5): stop when the validation
+cost (mean summed safety + final goal error) is below 0.01; after two iterations without
+improvement stop if the best cost is below 0.1, otherwise restart from scratch; also restart
+if the best cost is above 1 three iterations after the last restart. Teachers move to the
+worst validation episodes after each iteration. A checkpoint is written after every
+iteration; :meth:`AdaptiveTeaching.fit` with ``resume=True`` continues from it and ends with
+the same policy as an uninterrupted run.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from nsrl.envs.base import Env
+from nsrl.errors import UserInputError
+from nsrl.evaluation import sample_episodes
+from nsrl.learn.em import ModeGaussians
+from nsrl.learn.loopfree import Plan, plan_actions, plan_from_segments, replay_plan
+from nsrl.learn.references import sample_references
+from nsrl.learn.segments import SegmentData, collect_segments
+from nsrl.learn.student import Student, StudentConfig, fit_student, prune_unreachable
+from nsrl.learn.teacher import TeacherConfig, empty_references, optimize_teachers, random_plans
+from nsrl.programs.executor import compile_machine
+from nsrl.programs.statemachine import StateMachine
+from nsrl.rollout import evaluate_batch
+
+CHECKPOINT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class AdaptiveConfig:
+    """Settings of a run; ``None`` fields take the environment's defaults (reference §3.9)."""
+
+    num_teachers: int = 10
+    num_modes: int | None = None
+    segments: int | None = None
+    steps_per_segment: int | None = None
+    guard_atoms: int | None = None
+    time_weight: float | None = None
+    max_iterations: int = 20
+    reference_samples: int = 100
+    rho: int = 10  #: ρ of §5.5.2
+    validation_rollouts: int = 100
+    adapt: bool = True  #: False: plain imitation of independently optimized teachers (§5.3)
+    stop_cost: float = 0.01
+    teacher: TeacherConfig = field(default_factory=TeacherConfig)
+    student: StudentConfig = field(default_factory=StudentConfig)
+
+    def resolved(self, env: Env) -> "AdaptiveConfig":
+        d = env.learn_defaults
+        cfg = replace(
+            self,
+            num_modes=self.num_modes or d.num_modes,
+            segments=self.segments or d.num_segments,
+            steps_per_segment=self.steps_per_segment or d.steps_per_segment,
+            guard_atoms=self.guard_atoms or d.guard_depth,
+            time_weight=d.time_weight if self.time_weight is None else self.time_weight,
+        )
+        student = replace(cfg.student, num_modes=cfg.num_modes, guard_atoms=cfg.guard_atoms)
+        if cfg.num_teachers < 1 or cfg.segments < 1 or cfg.steps_per_segment < 1 or cfg.max_iterations < 1:
+            raise UserInputError("teachers, segments, steps per segment and iterations must be positive")
+        return replace(cfg, student=student)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass
+class IterationRecord:
+    iteration: int
+    teacher_loss: float  # mean task loss L of the teachers at the base step
+    teacher_success: float  # fraction of teachers whose plan succeeds at the base step
+    student_cost: float  # summed guard-fitting cost
+    validation_cost: float
+    validation_success: float
+    restarted: bool
+    seconds_teacher: float
+    seconds_student: float
+    seconds_validation: float
+
+
+@dataclass
+class FitResult:
+    machine: StateMachine  # the best deterministic student, unreachable modes pruned
+    history: list[IterationRecord]
+    best_iteration: int
+    # What the student saw in its last iteration, for plots like thesis Figure 5-4.
+    last_segments: SegmentData | None = None
+    last_responsibilities: np.ndarray | None = None
+
+    @property
+    def seconds(self) -> dict[str, float]:
+        return {
+            "teacher": sum(r.seconds_teacher for r in self.history),
+            "student": sum(r.seconds_student for r in self.history),
+            "validation": sum(r.seconds_validation for r in self.history),
+        }
+
+
+ProgressCallback = Callable[[IterationRecord], None]
+
+
+class AdaptiveTeaching:
+    """Learner of state-machine policies by adaptive teaching.
+
+    >>> learner = AdaptiveTeaching(AdaptiveConfig(max_iterations=5))
+    >>> result = learner.fit(make("car"), seed=0)          # doctest: +SKIP
+    >>> print(to_text(result.machine))                      # doctest: +SKIP
+    """
+
+    def __init__(self, config: AdaptiveConfig | None = None) -> None:
+        self.config = config or AdaptiveConfig()
+
+    # ------------------------------------------------------------------------------ run
+    def fit(self, env: Env, seed: int = 0, checkpoint_dir: str | Path | None = None, resume: bool = False,
+            callback: ProgressCallback | None = None) -> FitResult:
+        """Learn a state machine for ``env``; returns the best student found."""
+        cfg = self.config.resolved(env)
+        run = _Run(env, cfg, seed)
+        ckpt = Path(checkpoint_dir) / "checkpoint.json" if checkpoint_dir is not None else None
+        if resume:
+            if ckpt is None or not ckpt.exists():
+                raise UserInputError(f"--resume: no checkpoint in {checkpoint_dir}")
+            run.load(ckpt)
+        while not run.finished:
+            record = run.iterate()
+            if ckpt is not None:
+                run.save(ckpt)
+            if callback is not None:
+                callback(record)
+        return run.result()
+
+
+class _Run:
+    """Mutable state of one learning run; everything needed to resume lives in its fields."""
+
+    def __init__(self, env: Env, cfg: AdaptiveConfig, seed: int) -> None:
+        self.env, self.cfg, self.seed = env, cfg, seed
+        self.key = jax.random.PRNGKey(seed)
+        self.max_segment_steps = int(round(cfg.steps_per_segment * env.max_dt / env.dt))
+        self.ref_steps_per_mode = min(env.caps.steps_per_mode, self.max_segment_steps)
+        self.horizon = cfg.segments * self.max_segment_steps
+        self.val_params, self.val_inits = sample_episodes(
+            env, jax.random.fold_in(self.key, 10_000_000), "train", cfg.validation_rollouts)
+        # Resumable state.
+        self.iteration = 0
+        self.since_restart = 0
+        self.finished = False
+        self.student: Student | None = None
+        self.teacher_plans: Plan | None = None
+        self.worst: np.ndarray | None = None  # validation episodes the teachers move to
+        self.best_machine: StateMachine | None = None
+        self.best_cost = np.inf
+        self.best_iteration = -1
+        self.history: list[IterationRecord] = []
+        self.last_data: SegmentData | None = None
+
+    # ------------------------------------------------------------------- one iteration
+    def iterate(self) -> IterationRecord:
+        env, cfg = self.env, self.cfg
+        key = jax.random.fold_in(self.key, self.iteration)
+        k_states, k_refs, k_teacher = jax.random.split(key, 3)
+        rng = np.random.default_rng([self.seed, self.iteration])
+        t0 = time.perf_counter()
+
+        # Teachers' initial states: fresh training draws, or the worst validation episodes.
+        if self.worst is None:
+            params, inits = sample_episodes(env, k_states, "train", cfg.num_teachers)
+        else:
+            params = jax.tree_util.tree_map(lambda a: a[self.worst], self.val_params)
+            inits = self.val_inits[self.worst]
+
+        n_act, s = env.action_dim, cfg.segments
+        if self.student is not None and cfg.adapt:
+            arrays = compile_machine(self.student.machine)
+            refs, _ = sample_references(
+                env, arrays, jnp.asarray(self.student.action_std, arrays.mode_bias.dtype),
+                jnp.asarray(self.student.guard_std, arrays.mode_bias.dtype), params, inits, k_refs,
+                s, self.ref_steps_per_mode, cfg.reference_samples, cfg.rho, cfg.teacher.lam, cfg.time_weight)
+            warm = plan_from_segments(refs.actions, refs.durations, cfg.steps_per_segment, env.max_dt)
+            warm_valid = jnp.isfinite(refs.log_weight)
+        else:
+            refs = empty_references(cfg.num_teachers, cfg.rho, s, n_act)
+            warm = random_plans(k_refs, (cfg.num_teachers, cfg.rho), s, n_act)
+            warm_valid = jnp.zeros((cfg.num_teachers, cfg.rho), bool)
+        # The previous teachers are one more warm start each (the teacher adapts, it does not restart).
+        if self.teacher_plans is not None:
+            prev = jax.tree_util.tree_map(lambda a: a[:, None], self.teacher_plans)
+            prev_valid = jnp.ones((cfg.num_teachers, 1), bool)
+        else:
+            prev = random_plans(k_teacher, (cfg.num_teachers, 1), s, n_act)
+            prev_valid = jnp.zeros((cfg.num_teachers, 1), bool)
+        warm = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b], axis=1), warm, prev)
+        warm_valid = jnp.concatenate([warm_valid, prev_valid], axis=1)
+
+        result = optimize_teachers(env, params, inits, warm, warm_valid, refs, k_teacher, cfg.teacher,
+                                   cfg.steps_per_segment, cfg.time_weight)
+        self.teacher_plans = result.plans
+        replays, ext = jax.vmap(lambda pl, p, x: replay_plan(
+            env, pl, p, x, cfg.steps_per_segment, self.horizon, cfg.student.extension))(result.plans, params, inits)
+        jax.block_until_ready(replays)
+        t1 = time.perf_counter()
+
+        cost = np.asarray(replays.safety + replays.goal, dtype=np.float64)
+        data = collect_segments(
+            np.asarray(plan_actions(result.plans), np.float64), np.asarray(replays.seg_steps),
+            np.asarray(replays.seg_start), np.asarray(replays.features, np.float64),
+            np.asarray(ext, np.float64), cost)
+        init_modes = self.student.modes if self.student is not None else None
+        self.student = fit_student(env, data, cfg.student, rng, init_modes)
+        self.last_data = data
+        t2 = time.perf_counter()
+
+        outcome = evaluate_batch(env, compile_machine(self.student.machine), self.val_params, self.val_inits, env.caps)
+        val_costs = np.asarray(outcome.safety + outcome.goal, dtype=np.float64)
+        val_costs = np.where(np.isfinite(val_costs), val_costs, 1e6)
+        val_cost = float(val_costs.mean())
+        val_success = float(np.asarray(outcome.success).mean())
+        t3 = time.perf_counter()
+
+        improved = val_cost < self.best_cost - 1e-9
+        if improved:
+            self.best_cost, self.best_machine, self.best_iteration = val_cost, self.student.machine, self.iteration
+        self.worst = np.argsort(-val_costs, kind="stable")[:cfg.num_teachers]
+        record = IterationRecord(
+            iteration=self.iteration,
+            teacher_loss=float(cost.mean()),
+            teacher_success=float(((np.asarray(replays.safety) <= 0.05) & (np.asarray(replays.goal) < 0.1)).mean()),
+            student_cost=self.student.cost, validation_cost=val_cost, validation_success=val_success,
+            restarted=False, seconds_teacher=t1 - t0, seconds_student=t2 - t1, seconds_validation=t3 - t2)
+        self.iteration += 1
+        self.since_restart += 1
+        self._stopping_rules(record)
+        self.history.append(record)
+        return record
+
+    def _stopping_rules(self, record: IterationRecord) -> None:
+        cfg = self.cfg
+        stale = self.iteration - 1 - self.best_iteration >= 2
+        if self.best_cost < cfg.stop_cost or self.iteration >= cfg.max_iterations:
+            self.finished = True
+        elif stale and self.best_cost < 0.1:
+            self.finished = True
+        elif (stale and self.since_restart >= 2) or (self.best_cost > 1.0 and self.since_restart >= 3):
+            # Restart from scratch: new teachers, no student (reference §2.5).
+            self.student, self.teacher_plans, self.worst = None, None, None
+            self.since_restart = 0
+            record.restarted = True
+
+    def result(self) -> FitResult:
+        machine = self.best_machine if self.best_machine is not None else self.student.machine
+        machine = prune_unreachable(machine)
+        return FitResult(machine, self.history, self.best_iteration, self.last_data,
+                         None if self.student is None else self.student.responsibilities)
+
+    # ------------------------------------------------------------------ checkpointing
+    def save(self, path: Path) -> None:
+        arrays: dict[str, np.ndarray] = {}
+        state: dict[str, Any] = {
+            "version": CHECKPOINT_VERSION, "env": self.env.name, "seed": self.seed,
+            "config": self.cfg.to_dict(), "iteration": self.iteration, "since_restart": self.since_restart,
+            "finished": self.finished, "best_cost": self.best_cost, "best_iteration": self.best_iteration,
+            "best_machine": None if self.best_machine is None else self.best_machine.to_dict(),
+            "history": [asdict(r) for r in self.history],
+            "student": None,
+        }
+        if self.student is not None:
+            state["student"] = {"machine": self.student.machine.to_dict(), "cost": self.student.cost}
+            arrays.update(mode_mean=self.student.modes.mean, mode_var=self.student.modes.var,
+                          mode_prior=self.student.modes.prior, guard_std=self.student.guard_std,
+                          responsibilities=self.student.responsibilities)
+        if self.teacher_plans is not None:
+            arrays.update(plan_u=np.asarray(self.teacher_plans.u), plan_z=np.asarray(self.teacher_plans.z))
+        if self.worst is not None:
+            arrays["worst"] = self.worst
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp_npz = path.with_suffix(".tmp.npz")
+        np.savez(tmp_npz, **arrays)
+        os.replace(tmp_npz, path.with_suffix(".npz"))
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(state, indent=1))
+        os.replace(tmp, path)
+
+    def load(self, path: Path) -> None:
+        try:
+            state = json.loads(path.read_text())
+            arrays = dict(np.load(path.with_suffix(".npz")))
+        except (OSError, ValueError) as exc:
+            raise UserInputError(f"cannot read checkpoint {path}: {exc}") from None
+        if state.get("version") != CHECKPOINT_VERSION or state.get("env") != self.env.name:
+            raise UserInputError(f"checkpoint {path} is for another run (env {state.get('env')!r})")
+        if state.get("seed") != self.seed or state.get("config") != json.loads(json.dumps(self.cfg.to_dict())):
+            raise UserInputError(f"checkpoint {path} was written with another seed or configuration")
+        self.iteration, self.since_restart = state["iteration"], state["since_restart"]
+        self.finished, self.best_cost, self.best_iteration = state["finished"], state["best_cost"], state["best_iteration"]
+        self.best_machine = None if state["best_machine"] is None else StateMachine.from_dict(state["best_machine"])
+        self.history = [IterationRecord(**r) for r in state["history"]]
+        if state["student"] is not None:
+            modes = ModeGaussians(arrays["mode_mean"], arrays["mode_var"], arrays["mode_prior"])
+            self.student = Student(StateMachine.from_dict(state["student"]["machine"]), modes,
+                                   arrays["guard_std"], arrays["responsibilities"], state["student"]["cost"])
+        if "plan_u" in arrays:
+            self.teacher_plans = Plan(jnp.asarray(arrays["plan_u"]), jnp.asarray(arrays["plan_z"]))
+        self.worst = arrays.get("worst")

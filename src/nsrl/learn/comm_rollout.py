@@ -1,0 +1,63 @@
+"""Closed-loop episodes of a communication transformer in a multi-agent environment.
+
+One step (thesis §7.2): every agent observes (``env.observe``), the mask function picks
+whom it listens to, the transformer computes messages and actions, the environment moves
+and the per-step loss ``L_t`` is charged at the new state. Everything is one
+``lax.scan`` over the horizon, so episodes ``vmap`` over keys and ``grad`` flows through
+the simulator (backpropagation through time, reference §4).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from nsrl.envs.base import Params
+from nsrl.envs.multiagent.base import MultiAgentEnv
+from nsrl.learn.comm_baselines import MaskFn
+from nsrl.models.masks import communication_degrees
+from nsrl.models.transformer import CommTransformer
+
+Array = jax.Array
+
+
+class EpisodeStats(NamedTuple):
+    """Totals and averages of one episode."""
+
+    loss: Array  # Σ_t L_t, the training objective (γ = 1)
+    components: dict[str, Array]  # Σ_t of each named part of L_t
+    max_in_degree: Array  # per-step maximum in-degree, averaged over steps and rounds
+    max_out_degree: Array  # the same for out-degree
+
+
+def run_episode(model: CommTransformer, env: MultiAgentEnv, mask_fn: MaskFn, params: Params,
+                key: Array, *, train: bool, bptt: str | None = None) -> EpisodeStats:
+    """Run one episode of ``env.horizon`` steps from ``env.init(params)``.
+
+    ``train`` turns on dropout. ``bptt`` (default: the task's) is ``"episode"`` to
+    differentiate through the whole trajectory or ``"step"`` to stop the gradient at the
+    state of every step, so each step's loss only reaches that step's action.
+    """
+    bptt = bptt or env.comm_defaults.bptt
+    if bptt not in ("episode", "step"):
+        raise ValueError(f"bptt must be 'episode' or 'step', got {bptt!r}")
+
+    def step(state: Array, step_key: Array) -> tuple[Array, tuple]:
+        if bptt == "step":
+            state = jax.lax.stop_gradient(state)
+        k_obs, k_links, k_mask, k_dropout = jax.random.split(step_key, 4)
+        obs = env.observe(k_obs, state, params)
+        links = env.links(k_links, params)
+        mask = mask_fn(k_mask, state, obs, params, links)
+        action, attention = model(obs.node, obs.edge, mask, key=k_dropout if train else None)
+        next_state = env.step(state, action, params)
+        components = env.loss_components(state, action, next_state, params)
+        in_degree, out_degree = communication_degrees(attention, params["agent_mask"])
+        return next_state, (components, in_degree, out_degree)
+
+    _, (components, in_degree, out_degree) = jax.lax.scan(
+        step, env.init(params), jax.random.split(key, env.horizon))
+    totals = {name: jnp.sum(values) for name, values in components.items()}
+    return EpisodeStats(sum(totals.values()), totals, jnp.mean(in_degree), jnp.mean(out_degree))
