@@ -310,10 +310,15 @@ class _Run:
             raise UserInputError(f"cannot read checkpoint {path}: {exc}") from None
         if state.get("version") != CHECKPOINT_VERSION or state.get("env") != self.env.name:
             raise UserInputError(f"checkpoint {path} is for another run (env {state.get('env')!r})")
-        if state.get("seed") != self.seed or state.get("config") != json.loads(json.dumps(self.cfg.to_dict())):
+        # A resumed run may raise the iteration limit; every other setting must match.
+        saved = dict(state.get("config") or {}, max_iterations=None)
+        wanted = dict(json.loads(json.dumps(self.cfg.to_dict())), max_iterations=None)
+        if state.get("seed") != self.seed or saved != wanted:
             raise UserInputError(f"checkpoint {path} was written with another seed or configuration")
         self.iteration, self.since_restart = state["iteration"], state["since_restart"]
-        self.finished, self.best_cost, self.best_iteration = state["finished"], state["best_cost"], state["best_iteration"]
+        self.best_cost, self.best_iteration = state["best_cost"], state["best_iteration"]
+        stopped_by_limit = state["finished"] and state["iteration"] >= state["config"]["max_iterations"]
+        self.finished = state["finished"] and not (stopped_by_limit and self.iteration < self.cfg.max_iterations)
         self.best_machine = None if state["best_machine"] is None else StateMachine.from_dict(state["best_machine"])
         self.history = [IterationRecord(**r) for r in state["history"]]
         if state["student"] is not None:

@@ -1,0 +1,158 @@
+"""``nsrl train ENV``: learn a state machine by adaptive teaching, evaluate it, plot it."""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import platform
+import shlex
+import sys
+import time
+from dataclasses import asdict, replace
+from pathlib import Path
+
+import jax
+
+from nsrl import __version__
+from nsrl.envs import Env, make
+from nsrl.errors import UserInputError
+from nsrl.evaluation import evaluate, sample_episodes
+from nsrl.learn.adaptive import AdaptiveConfig, AdaptiveTeaching, FitResult, IterationRecord
+from nsrl.programs.executor import compile_machine
+from nsrl.programs.statemachine import StateMachine, to_text
+from nsrl.rollout import record_rollout
+
+# Settings whose rollouts are plotted after training (the car's follow thesis Figure 1-1).
+PLOT_SETTINGS: dict[str, list[dict[str, float]]] = {
+    "car": [{"d": 13.0}, {"d": 12.0}, {"d": 11.2}],
+}
+PLOT_MAX_STEPS = 5000
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("train", help="learn a state-machine policy by adaptive teaching")
+    p.add_argument("env", help="environment name, e.g. car")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, help="output directory (policy.json, eval.json, plots, checkpoint)")
+    p.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
+    p.add_argument("--max-iterations", type=int, default=None, help="teacher–student iterations (default 20)")
+    p.add_argument("--teachers", type=int, default=None, help="training initial states per iteration (default 10)")
+    p.add_argument("--no-adapt", action="store_true",
+                   help="ablation: the teacher is not pulled toward the student (plain imitation, thesis §5.3)")
+    p.add_argument("--eval-rollouts", type=int, default=1000, help="rollouts per split in eval.json")
+    p.add_argument("--no-plots", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def config_from_args(args: argparse.Namespace) -> AdaptiveConfig:
+    cfg = AdaptiveConfig()
+    if args.max_iterations is not None:
+        cfg = replace(cfg, max_iterations=args.max_iterations)
+    if args.teachers is not None:
+        cfg = replace(cfg, num_teachers=args.teachers)
+    if args.no_adapt:
+        cfg = replace(cfg, adapt=False)
+    return cfg
+
+
+def run(args: argparse.Namespace) -> int:
+    env = make(args.env)
+    if args.eval_rollouts <= 0:
+        raise UserInputError(f"--eval-rollouts must be positive, got {args.eval_rollouts}")
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserInputError(f"cannot create output directory {str(out)!r}: {exc.strerror}") from None
+    cfg = config_from_args(args)
+    started = time.perf_counter()
+    result = _fit(env, cfg, args, out)
+    learn_seconds = time.perf_counter() - started
+    machine = StateMachine(result.machine.modes, result.machine.transitions, result.machine.feature_names,
+                           result.machine.action_names, env.name, _provenance(args, cfg, env, result))
+    print(to_text(machine))
+    machine.save(out / "policy.json")
+
+    report = {"env": env.name, "seed": args.seed, "learn_seconds": learn_seconds,
+              "iterations": len(result.history), "best_iteration": result.best_iteration,
+              "seconds": result.seconds, "history": [asdict(r) for r in result.history]}
+    t0 = time.perf_counter()
+    for split in ("train", "test"):
+        summary = evaluate(env, machine, split, args.eval_rollouts, seed=1)
+        report[split] = summary.to_dict()
+        print(summary.to_text())
+    report["eval_seconds"] = time.perf_counter() - t0
+    (out / "eval.json").write_text(json.dumps(report, indent=2) + "\n")
+    print(f"learned in {learn_seconds:.1f} s over {len(result.history)} iterations "
+          f"(teacher {result.seconds['teacher']:.1f} s, student {result.seconds['student']:.1f} s, "
+          f"validation {result.seconds['validation']:.1f} s); wrote {out / 'policy.json'}, {out / 'eval.json'}")
+    if not args.no_plots:
+        for path in write_plots(env, machine, result, out):
+            print(f"wrote {path}")
+    return 0
+
+
+def _fit(env: Env, cfg: AdaptiveConfig, args: argparse.Namespace, out: Path) -> FitResult:
+    learner = AdaptiveTeaching(cfg)
+    if args.quiet:
+        return learner.fit(env, args.seed, checkpoint_dir=out, resume=args.resume)
+    from tqdm import tqdm
+
+    bar = tqdm(total=cfg.max_iterations, desc=f"train {env.name}", unit="iter", file=sys.stderr)
+
+    def progress(record: IterationRecord) -> None:
+        bar.set_postfix(teacher_loss=f"{record.teacher_loss:.3f}", student_cost=f"{record.student_cost:.1f}",
+                        val_success=f"{record.validation_success:.2f}")
+        bar.update(1)
+
+    try:
+        return learner.fit(env, args.seed, checkpoint_dir=out, resume=args.resume, callback=progress)
+    finally:
+        bar.close()
+
+
+def _provenance(args: argparse.Namespace, cfg: AdaptiveConfig, env: Env, result: FitResult) -> dict:
+    return {
+        "produced_by": "nsrl train " + " ".join(shlex.quote(a) for a in sys.argv[2:])
+        if sys.argv[1:2] == ["train"] else f"nsrl train {env.name} --seed {args.seed}",
+        "nsrl_version": __version__,
+        "date": datetime.date.today().isoformat(),
+        "machine": f"{platform.machine()}, {platform.python_implementation()} {platform.python_version()}",
+        "seed": args.seed,
+        "iterations": len(result.history),
+        "best_iteration": result.best_iteration,
+        "config": json.loads(json.dumps(cfg.resolved(env).to_dict())),
+    }
+
+
+def write_plots(env: Env, machine: StateMachine, result: FitResult, out: Path) -> list[Path]:
+    """Rollouts at fixed settings (car: d = 13, 12, 11.2) and the Figure 5-4 teaching picture."""
+    from nsrl.viz.actions import plot_actions
+    from nsrl.viz.data import RolloutData
+    from nsrl.viz.figures import save_figure
+    from nsrl.viz.scene import plot_scene
+    from nsrl.viz.teaching import plot_teaching
+
+    written = []
+    settings = PLOT_SETTINGS.get(env.name) or [{}, {}]
+    arrays = compile_machine(machine)
+    for i, fixed in enumerate(settings):
+        split = env.resolve_split("test" if i else "train", fixed)
+        params_b, inits = sample_episodes(env, jax.random.PRNGKey(i), split, 1)
+        params = {k: v[0] for k, v in params_b.items()}
+        traj = record_rollout(env, arrays, params, inits[0], env.caps, min(env.caps.max_steps, PLOT_MAX_STEPS))
+        rollout = RolloutData.from_trajectory(traj, machine, env.dt)
+        scalars = {k: float(v) for k, v in params.items()}
+        label = "_".join(f"{k}{v:g}" for k, v in fixed.items()) or ("train" if i == 0 else "test")
+        verdict = "success" if bool(traj.outcome.success) else "failure"
+        title = f"{env.name}: " + ", ".join(f"{k} = {v:.2f}" for k, v in scalars.items()) + f" ({verdict})"
+        written.append(save_figure(plot_scene(env, rollout, scalars, title=title), out / f"rollout_{label}.png"))
+        written.append(save_figure(plot_actions(rollout, env.action_names, title=title), out / f"actions_{label}.png"))
+    if result.last_segments is not None and result.last_responsibilities is not None:
+        names = [f"m{i}" for i in range(result.last_responsibilities.shape[1])]
+        fig = plot_teaching(result.last_segments, result.last_responsibilities, env.dt, names,
+                            title=f"{env.name}: last teachers' segments coloured by EM mode (thesis Fig. 5-4)")
+        written.append(save_figure(fig, out / "teaching.png"))
+    return written

@@ -1,0 +1,229 @@
+"""Training the communication transformer by backpropagation through the simulator.
+
+This is the teacher of thesis §5.2 / §7.5 (reference §4): a transformer policy shared by
+all agents, trained model-based by minimising the summed per-step loss of whole episodes,
+``L = Σ_{t=1}^{T} L_t`` (γ = 1), with the gradient taken through the differentiable
+simulator — through the whole 200-step episode for the formation tasks, cut at every step's
+state for unlabeled goals. Adam with learning rate 1e-3, no schedule or clipping, a fresh
+task configuration every episode, 10k episodes by default.
+
+The original updated after every single episode. Here ``batch_size`` episodes are
+simulated side by side with ``vmap`` and one Adam step is taken on their mean loss
+(default 4: about 1.5× the episodes per second of one-episode updates on the 2-core
+machine, at a quarter of the updates). The same machinery trains the ``dist`` and
+``no-comm`` baselines from scratch, with their masks in place during training.
+
+Randomness: update ``u`` uses ``fold_in(key(seed + 1), u)`` (the model is initialised
+from ``key(seed)``), so a run resumed from a checkpoint continues exactly as an
+uninterrupted one — same seed, same machine, same parameters.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import optax
+
+from nsrl.envs.multiagent.base import MultiAgentEnv
+from nsrl.errors import UserInputError
+from nsrl.learn import comm_checkpoint
+from nsrl.learn.comm_baselines import TRAINED_BASELINES, BaselineMask
+from nsrl.learn.comm_rollout import run_episode
+from nsrl.models.transformer import CommTransformer, TransformerConfig
+
+Array = jax.Array
+
+
+@dataclass(frozen=True)
+class CommTeacherConfig:
+    """Settings of one training run; ``None`` means the task's default (reference §12)."""
+
+    baseline: str = "tf-full"
+    episodes: int | None = None
+    batch_size: int = 4
+    learning_rate: float = 1e-3
+    #: write a checkpoint whenever this many more episodes are done (and at the end)
+    checkpoint_every: int = 50
+    degree_bound: int | None = None
+    model_dim: int = 16
+    ff_dim: int = 16
+    dropout: float = 0.1
+
+    def validate(self) -> None:
+        """Raise :class:`UserInputError` on an impossible setting."""
+        if self.baseline not in TRAINED_BASELINES:
+            hint = (" (hard-attn is the tf-full teacher with top-d0 attention at test time: "
+                    "train tf-full, then run `nsrl eval-comm DIR --baseline hard-attn`)"
+                    if self.baseline == "hard-attn" else "")
+            raise UserInputError(f"cannot train baseline {self.baseline!r}; trainable: "
+                                 f"{', '.join(TRAINED_BASELINES)}{hint}")
+        for name in ("batch_size", "checkpoint_every", "model_dim", "ff_dim"):
+            if getattr(self, name) < 1:
+                raise UserInputError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if self.episodes is not None and self.episodes < 1:
+            raise UserInputError(f"episodes must be at least 1, got {self.episodes}")
+        if not self.learning_rate > 0:
+            raise UserInputError(f"learning_rate must be positive, got {self.learning_rate}")
+        if not 0.0 <= self.dropout < 1.0:
+            raise UserInputError(f"dropout must be in [0, 1), got {self.dropout}")
+
+
+class Progress(NamedTuple):
+    """What the callback sees after every update."""
+
+    episodes_done: int
+    episodes_total: int
+    #: mean per-step loss (Σ_t L_t / T) of this update's episodes
+    loss_per_step: float
+    elapsed_seconds: float
+
+
+class CommTeacher:
+    """Trains a :class:`CommTransformer` on a multi-agent task; ``fit`` returns it."""
+
+    def __init__(self, config: CommTeacherConfig | None = None) -> None:
+        self.config = config or CommTeacherConfig()
+        self.config.validate()
+
+    def transformer_config(self, env: MultiAgentEnv) -> TransformerConfig:
+        """The transformer this teacher trains for ``env``."""
+        c = self.config
+        return TransformerConfig(env.node_dim, env.edge_dim, env.action_dim, env.comm_defaults.rounds,
+                                 c.model_dim, c.ff_dim, c.dropout)
+
+    def mask(self, env: MultiAgentEnv) -> BaselineMask:
+        """The attention mask used during training."""
+        return BaselineMask(self.config.baseline, self.config.degree_bound or env.comm_defaults.degree_bound)
+
+    def total_episodes(self, env: MultiAgentEnv) -> int:
+        """Episodes to train, rounded up to whole batches."""
+        c = self.config
+        if c.episodes is not None:
+            requested = c.episodes
+        elif c.baseline == "dist":
+            requested = env.comm_defaults.dist_episodes
+        else:
+            requested = env.comm_defaults.episodes
+        return math.ceil(requested / c.batch_size) * c.batch_size
+
+    def fit(self, env: MultiAgentEnv, seed: int = 0, out_dir: str | Path | None = None,
+            resume: bool = False, callback: Callable[[Progress], None] | None = None) -> CommTransformer:
+        """Train and return the transformer.
+
+        With ``out_dir``, a checkpoint is written every ``checkpoint_every`` episodes and at
+        the end; ``resume=True`` continues from the checkpoint there (same task, baseline,
+        seed and settings; the episode target may grow). Without ``resume`` the directory
+        must not already hold a checkpoint.
+        """
+        c = self.config
+        optimizer = optax.adam(c.learning_rate)
+        total = self.total_episodes(env)
+        record = self._record(env, seed)
+        if out_dir is not None and comm_checkpoint.has_checkpoint(out_dir) and not resume:
+            raise UserInputError(f"{out_dir} already holds a checkpoint; pass --resume to continue "
+                                 "it or choose another output directory")
+        if resume:
+            if out_dir is None or not comm_checkpoint.has_checkpoint(out_dir):
+                raise UserInputError(f"nothing to resume: no checkpoint in {out_dir}")
+            model, opt_state, saved = comm_checkpoint.load_training(out_dir, optimizer)
+            self._check_compatible(saved, record, out_dir)
+            updates_done = int(saved["updates_done"])
+            history: list[list[float]] = [list(map(float, h)) for h in saved.get("history", [])]
+            elapsed_before = float(saved.get("elapsed_seconds", 0.0))
+        else:
+            model = CommTransformer(self.transformer_config(env), key=jax.random.PRNGKey(seed))
+            opt_state = optimizer.init(eqx.filter(model, eqx.is_array))
+            updates_done, history, elapsed_before = 0, [], 0.0
+
+        update = _make_update(env, self.mask(env), c.learning_rate, c.batch_size)
+        update_keys = jax.random.PRNGKey(seed + 1)
+        total_updates = total // c.batch_size
+        start = time.perf_counter()
+        last_saved = updates_done
+
+        def save(updates: int) -> None:
+            if out_dir is None:
+                return
+            comm_checkpoint.save_checkpoint(out_dir, model, opt_state, {
+                **record,
+                "episodes_total": total,
+                "episodes_done": updates * c.batch_size,
+                "updates_done": updates,
+                "complete": updates >= total_updates,
+                "elapsed_seconds": elapsed_before + time.perf_counter() - start,
+                "history": history,
+            })
+
+        every = math.ceil(c.checkpoint_every / c.batch_size)
+        for u in range(updates_done, total_updates):
+            model, opt_state, loss = update(model, opt_state, jax.random.fold_in(update_keys, u))
+            loss_per_step = float(loss) / env.horizon
+            history.append([(u + 1) * c.batch_size, loss_per_step])
+            if callback is not None:
+                callback(Progress((u + 1) * c.batch_size, total, loss_per_step,
+                                  elapsed_before + time.perf_counter() - start))
+            if u + 1 - last_saved >= every:
+                save(u + 1)
+                last_saved = u + 1
+        if last_saved < total_updates:
+            save(total_updates)
+        return model
+
+    def _record(self, env: MultiAgentEnv, seed: int) -> dict[str, Any]:
+        return {
+            "task": env.name,
+            "baseline": self.config.baseline,
+            "seed": seed,
+            "degree_bound": self.mask(env).degree_bound,
+            "teacher": asdict(self.config),
+            "model": self.transformer_config(env).to_dict(),
+        }
+
+    def _check_compatible(self, saved: dict[str, Any], record: dict[str, Any], out_dir: Any) -> None:
+        for field in ("task", "baseline", "seed", "degree_bound", "model"):
+            if saved.get(field) != record[field]:
+                raise UserInputError(f"cannot resume {out_dir}: it was trained with {field} = "
+                                     f"{saved.get(field)!r}, this run asks for {record[field]!r}")
+        teacher = dict(saved.get("teacher", {}))
+        for field in ("batch_size", "learning_rate"):
+            if teacher.get(field) != record["teacher"][field]:
+                raise UserInputError(f"cannot resume {out_dir}: it was trained with {field} = "
+                                     f"{teacher.get(field)!r}, this run asks for {record['teacher'][field]!r}")
+
+
+@functools.lru_cache(maxsize=16)
+def _make_update(env: MultiAgentEnv, mask: BaselineMask, learning_rate: float,
+                 batch_size: int) -> Callable[[CommTransformer, optax.OptState, Array],
+                                              tuple[CommTransformer, optax.OptState, Array]]:
+    """One jitted Adam step on the mean summed loss of ``batch_size`` fresh episodes.
+
+    Cached, so that repeated ``fit`` calls with the same settings (resuming, tests) reuse
+    one compiled function.
+    """
+    optimizer = optax.adam(learning_rate)
+
+    def episode_loss(model: CommTransformer, key: Array) -> Array:
+        k_params, k_episode = jax.random.split(key)
+        params = env.sample_params(k_params)  # a fresh task configuration every episode
+        return run_episode(model, env, mask, params, k_episode, train=True).loss
+
+    def batch_loss(model: CommTransformer, key: Array) -> Array:
+        return jnp.mean(jax.vmap(lambda k: episode_loss(model, k))(jax.random.split(key, batch_size)))
+
+    @eqx.filter_jit
+    def update(model: CommTransformer, opt_state: optax.OptState,
+               key: Array) -> tuple[CommTransformer, optax.OptState, Array]:
+        loss, grads = eqx.filter_value_and_grad(batch_loss)(model, key)
+        updates, opt_state = optimizer.update(grads, opt_state, eqx.filter(model, eqx.is_array))
+        return eqx.apply_updates(model, updates), opt_state, loss
+
+    return update

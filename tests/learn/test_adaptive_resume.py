@@ -1,0 +1,52 @@
+"""The adaptive-teaching loop on the car with a tiny budget: determinism and resume."""
+
+from dataclasses import replace
+
+import pytest
+
+from nsrl.envs import make
+from nsrl.learn.adaptive import AdaptiveConfig, AdaptiveTeaching
+from nsrl.learn.teacher import TeacherConfig
+
+TINY = AdaptiveConfig(
+    num_teachers=3, max_iterations=2, reference_samples=6, rho=3, validation_rollouts=8,
+    teacher=TeacherConfig(restarts=6, screen=2, iterations=8),
+)
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    out = tmp_path_factory.mktemp("full")
+    return AdaptiveTeaching(TINY).fit(make("car"), seed=3, checkpoint_dir=out)
+
+
+def test_runs_both_iterations_and_writes_a_machine(uninterrupted):
+    assert len(uninterrupted.history) == 2
+    machine = uninterrupted.machine
+    assert machine.env == "car" and 1 <= machine.num_modes <= 3
+    assert all(r.seconds_teacher > 0 for r in uninterrupted.history)
+
+
+def test_resume_ends_with_the_same_policy(tmp_path, uninterrupted):
+    env = make("car")
+    # An "interrupted" run: it stops after one iteration with its checkpoint written.
+    AdaptiveTeaching(replace(TINY, max_iterations=1)).fit(env, seed=3, checkpoint_dir=tmp_path)
+    resumed = AdaptiveTeaching(TINY).fit(env, seed=3, checkpoint_dir=tmp_path, resume=True)
+    assert resumed.machine.to_dict() == uninterrupted.machine.to_dict()
+    assert [r.validation_cost for r in resumed.history] == pytest.approx(
+        [r.validation_cost for r in uninterrupted.history])
+
+
+def test_resume_with_another_seed_is_refused(tmp_path):
+    from nsrl.errors import UserInputError
+
+    AdaptiveTeaching(replace(TINY, max_iterations=1)).fit(make("car"), seed=3, checkpoint_dir=tmp_path)
+    with pytest.raises(UserInputError, match="another seed"):
+        AdaptiveTeaching(TINY).fit(make("car"), seed=4, checkpoint_dir=tmp_path, resume=True)
+
+
+def test_resume_without_checkpoint_is_a_clear_error(tmp_path):
+    from nsrl.errors import UserInputError
+
+    with pytest.raises(UserInputError, match="no checkpoint"):
+        AdaptiveTeaching(TINY).fit(make("car"), seed=3, checkpoint_dir=tmp_path, resume=True)
