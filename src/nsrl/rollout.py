@@ -5,7 +5,9 @@ The order of operations within a control step follows the authors' executor (ref
 entering ``end`` stops the rollout before any action; otherwise the *new* mode's action is
 applied for one base step, that step's safety error is added, and the rollout ends when
 the goal error falls below 0.01 (goal-reached termination; for "infinite" systems the goal
-error is the time still to survive, so this is the end of the required duration).
+error is the time still to survive, so this is the end of the required duration). In an
+"infinite" episode (``env.is_infinite(params)``) transitions into ``end`` are ignored, as in
+the authors' executor.
 """
 
 from __future__ import annotations
@@ -40,8 +42,16 @@ class RolloutOutcome(NamedTuple):
     final_state: jax.Array
 
 
+def _without_end_in_infinite(env: Env, machine: MachineArrays, params: Params) -> MachineArrays:
+    """Drop the transitions into ``end`` in an "infinite" episode (reference §1)."""
+    end = machine.num_modes
+    keep = machine.edge_exists[:, end] & ~env.is_infinite(params)
+    return machine._replace(edge_exists=machine.edge_exists.at[:, end].set(keep))
+
+
 def _closed_loop_step(env: Env, machine: MachineArrays, params: Params, caps: EvalCaps,
                       carry: RolloutCarry) -> tuple[RolloutCarry, tuple[jax.Array, jax.Array, jax.Array]]:
+    machine = _without_end_in_infinite(env, machine, params)
     features = env.features(carry.state, params)
     policy, action = policy_step(machine, carry.policy, features, caps.steps_per_mode, caps.max_switches)
     acting = ~carry.done & ~policy.stopped

@@ -16,7 +16,11 @@ from nsrl.errors import UserInputError
 
 # One module per sub-command, in the order `nsrl --help` lists them.
 COMMAND_MODULES = [
+    "nsrl.cli.train_cmd",
     "nsrl.cli.eval_cmd",
+    "nsrl.cli.comm_cmd",
+    "nsrl.cli.show_cmd",
+    "nsrl.cli.rollout_cmd",
 ]
 
 

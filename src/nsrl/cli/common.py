@@ -23,6 +23,8 @@ def parse_param(text: str) -> tuple[str, float | tuple[float, float]]:
                 raise UserInputError(f"--param {text!r}: impossible range")
             return name.strip(), (low, high)
         number = float(value)
+    except UserInputError:  # a ValueError too, but already the right message
+        raise
     except ValueError:
         raise UserInputError(f"--param {text!r}: {value!r} is not a number") from None
     if not math.isfinite(number):

@@ -106,13 +106,18 @@ class Env(abc.ABC):
         return tuple(next(iter(self.splits.values())).keys())
 
     # -- parameters ----------------------------------------------------------------------
-    def resolve_split(self, split: SplitSpec) -> dict[str, tuple[float, float]]:
+    def resolve_split(self, split: SplitSpec,
+                      overrides: Mapping[str, Any] | None = None) -> dict[str, tuple[float, float]]:
         """Turn a split name or a user range into ``{param: (low, high)}``.
 
         ``split`` is ``"train"``, ``"test"``, or a mapping from parameter names to a
         number (fixed value) or a ``(low, high)`` pair; parameters the mapping leaves out
-        take their training range.
+        take their training range. ``overrides``, a mapping of the same form, then replaces
+        just the parameters it names: ``resolve_split("test", {"d": 11.2})``.
         """
+        if overrides:
+            fixed = self.resolve_split(overrides)
+            return {**self.resolve_split(split), **{name: fixed[name] for name in overrides}}
         if isinstance(split, str):
             if split not in self.splits:
                 raise EnvError(
@@ -176,6 +181,16 @@ class Env(abc.ABC):
     def goal_error(self, state: Array, params: Params) -> Array:
         """Summed goal error at a state."""
         return jnp.sum(self.goal_error_components(state, params))
+
+    def is_infinite(self, params: Params) -> Array:
+        """Whether this episode is "infinite" (reference §1).
+
+        An infinite episode succeeds by staying safe for a duration, and the executor
+        ignores transitions into ``end``. Defaults to the class attribute; the quadcopters
+        override it (finite at train, infinite at test).
+        """
+        del params
+        return jnp.asarray(self.infinite)
 
     def objective(self, state: Array, params: Params) -> Array:
         """Extra per-step shaping term of the teacher's objective (reference §2.1)."""

@@ -95,8 +95,10 @@ def evaluate_comm(env: MultiAgentEnv, model: CommTransformer, baseline: str,
             jnp.arange(episodes))
         setting_array = None if setting is None else env.setting_array(setting)
         per_episode = _evaluate_episodes(model, env, mask, keys, setting_array)
-        metrics = {name: MetricSummary(float(np.mean(v)), float(np.std(v)))
-                   for name, v in per_episode.items()}
+        order = ["loss", "max_in_degree", "max_out_degree"]
+        order += sorted(set(per_episode) - set(order))
+        metrics = {name: MetricSummary(float(np.mean(per_episode[name])), float(np.std(per_episode[name])))
+                   for name in order}
         results.append(SettingResult(setting, episodes, metrics))
     summary = {
         name: MetricSummary(float(np.mean([r.metrics[name].mean for r in results])),

@@ -115,11 +115,11 @@ class CommTeacher:
             requested = env.comm_defaults.episodes
         return math.ceil(requested / c.batch_size) * c.batch_size
 
-    def fit(self, env: MultiAgentEnv, seed: int = 0, out_dir: str | Path | None = None,
+    def fit(self, env: MultiAgentEnv, seed: int = 0, checkpoint_dir: str | Path | None = None,
             resume: bool = False, callback: Callable[[Progress], None] | None = None) -> CommTransformer:
         """Train and return the transformer.
 
-        With ``out_dir``, a checkpoint is written every ``checkpoint_every`` episodes and at
+        With ``checkpoint_dir``, a checkpoint is written every ``checkpoint_every`` episodes and at
         the end; ``resume=True`` continues from the checkpoint there (same task, baseline,
         seed and settings; the episode target may grow). Without ``resume`` the directory
         must not already hold a checkpoint.
@@ -128,14 +128,14 @@ class CommTeacher:
         optimizer = optax.adam(c.learning_rate)
         total = self.total_episodes(env)
         record = self._record(env, seed)
-        if out_dir is not None and comm_checkpoint.has_checkpoint(out_dir) and not resume:
-            raise UserInputError(f"{out_dir} already holds a checkpoint; pass --resume to continue "
+        if checkpoint_dir is not None and comm_checkpoint.has_checkpoint(checkpoint_dir) and not resume:
+            raise UserInputError(f"{checkpoint_dir} already holds a checkpoint; pass --resume to continue "
                                  "it or choose another output directory")
         if resume:
-            if out_dir is None or not comm_checkpoint.has_checkpoint(out_dir):
-                raise UserInputError(f"nothing to resume: no checkpoint in {out_dir}")
-            model, opt_state, saved = comm_checkpoint.load_training(out_dir, optimizer)
-            self._check_compatible(saved, record, out_dir)
+            if checkpoint_dir is None or not comm_checkpoint.has_checkpoint(checkpoint_dir):
+                raise UserInputError(f"nothing to resume: no checkpoint in {checkpoint_dir}")
+            model, opt_state, saved = comm_checkpoint.load_training(checkpoint_dir, optimizer)
+            self._check_compatible(saved, record, checkpoint_dir)
             updates_done = int(saved["updates_done"])
             history: list[list[float]] = [list(map(float, h)) for h in saved.get("history", [])]
             elapsed_before = float(saved.get("elapsed_seconds", 0.0))
@@ -151,9 +151,9 @@ class CommTeacher:
         last_saved = updates_done
 
         def save(updates: int) -> None:
-            if out_dir is None:
+            if checkpoint_dir is None:
                 return
-            comm_checkpoint.save_checkpoint(out_dir, model, opt_state, {
+            comm_checkpoint.save_checkpoint(checkpoint_dir, model, opt_state, {
                 **record,
                 "episodes_total": total,
                 "episodes_done": updates * c.batch_size,
@@ -188,15 +188,15 @@ class CommTeacher:
             "model": self.transformer_config(env).to_dict(),
         }
 
-    def _check_compatible(self, saved: dict[str, Any], record: dict[str, Any], out_dir: Any) -> None:
+    def _check_compatible(self, saved: dict[str, Any], record: dict[str, Any], directory: Any) -> None:
         for field in ("task", "baseline", "seed", "degree_bound", "model"):
             if saved.get(field) != record[field]:
-                raise UserInputError(f"cannot resume {out_dir}: it was trained with {field} = "
+                raise UserInputError(f"cannot resume {directory}: it was trained with {field} = "
                                      f"{saved.get(field)!r}, this run asks for {record[field]!r}")
         teacher = dict(saved.get("teacher", {}))
         for field in ("batch_size", "learning_rate"):
             if teacher.get(field) != record["teacher"][field]:
-                raise UserInputError(f"cannot resume {out_dir}: it was trained with {field} = "
+                raise UserInputError(f"cannot resume {directory}: it was trained with {field} = "
                                      f"{teacher.get(field)!r}, this run asks for {record['teacher'][field]!r}")
 
 

@@ -1,0 +1,101 @@
+"""``nsrl train-comm TASK --out DIR`` and ``nsrl eval-comm DIR``: communication transformers.
+
+``train-comm`` trains the transformer teacher (``tf-full``) or a baseline trained from
+scratch (``dist``, ``no-comm``) on a chapter-7 task by backpropagation through the
+simulator, with checkpoints in ``DIR`` and ``--resume``. ``eval-comm`` reports the loss and
+the communication degrees over the task's test settings; ``--baseline hard-attn``
+evaluates a tf-full teacher with top-d0 hard attention.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections import deque
+
+from tqdm import tqdm
+
+from nsrl.envs.multiagent import make, names
+from nsrl.errors import UserInputError
+from nsrl.learn.comm_baselines import BASELINES, TEST_TIME_VARIANTS
+from nsrl.learn.comm_checkpoint import has_checkpoint, load_model, read_state
+from nsrl.learn.comm_eval import evaluate_comm
+from nsrl.learn.comm_teacher import CommTeacher, CommTeacherConfig, Progress
+
+#: episodes over which the progress bar averages the loss
+RUNNING_WINDOW = 50
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("train-comm", help="train a communication transformer on a multi-agent task")
+    p.add_argument("task", help=f"multi-agent task: {', '.join(names())}")
+    p.add_argument("--out", required=True, help="output directory (checkpoints, model, state.json)")
+    p.add_argument("--episodes", type=int, help="training episodes (default: the task's, 10000)")
+    p.add_argument("--baseline", default="tf-full", choices=BASELINES,
+                   help="tf-full (the teacher), dist (k-nearest-neighbour mask), no-comm; "
+                        "hard-attn is tf-full evaluated with top-d0 attention (default: %(default)s)")
+    p.add_argument("--batch", type=int, default=CommTeacherConfig.batch_size,
+                   help="episodes simulated in parallel per update (default: %(default)s)")
+    p.add_argument("--checkpoint-every", type=int, default=CommTeacherConfig.checkpoint_every,
+                   help="episodes between checkpoints (default: %(default)s)")
+    p.add_argument("--degree-bound", type=int, help="d0 for dist (default: the task's)")
+    p.add_argument("--resume", action="store_true", help="continue the checkpoint in --out")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run_train)
+
+    e = sub.add_parser("eval-comm", help="evaluate a trained communication transformer")
+    e.add_argument("model_dir", help="a train-comm output directory")
+    e.add_argument("--baseline", choices=BASELINES,
+                   help="test-time attention (default: the one it was trained with)")
+    e.add_argument("--degree-bound", type=int, help="d0 for hard-attn and dist (default: the task's)")
+    e.add_argument("--episodes", type=int, help="episodes per test setting (default: the task's)")
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--json", action="store_true", help="print the result as JSON")
+    e.set_defaults(func=run_eval)
+
+
+def run_train(args: argparse.Namespace) -> int:
+    env = make(args.task)
+    config = CommTeacherConfig(baseline=args.baseline, episodes=args.episodes, batch_size=args.batch,
+                               checkpoint_every=args.checkpoint_every, degree_bound=args.degree_bound)
+    teacher = CommTeacher(config)
+    total = teacher.total_episodes(env)
+    done_before = (int(read_state(args.out)["episodes_done"])
+                   if args.resume and has_checkpoint(args.out) else 0)
+    recent: deque[float] = deque(maxlen=max(1, RUNNING_WINDOW // config.batch_size))
+    bar = tqdm(total=total, initial=min(done_before, total), unit="ep", disable=args.quiet,
+               desc=f"{args.task} {args.baseline}")
+
+    def progress(p: Progress) -> None:
+        recent.append(p.loss_per_step)
+        bar.update(config.batch_size)
+        bar.set_postfix(loss=f"{sum(recent) / len(recent):.2f}")
+
+    try:
+        teacher.fit(env, seed=args.seed, checkpoint_dir=args.out, resume=args.resume, callback=progress)
+    finally:
+        bar.close()
+    if recent:
+        print(f"trained {args.task} {args.baseline}: {total} episodes, running loss per step "
+              f"{sum(recent) / len(recent):.3f}; saved in {args.out}")
+    else:
+        print(f"{args.out} already holds {total} trained episodes")
+    return 0
+
+
+def run_eval(args: argparse.Namespace) -> int:
+    model, state = load_model(args.model_dir)
+    env = make(state["task"])
+    trained = state["baseline"]
+    baseline = args.baseline or trained
+    allowed = TEST_TIME_VARIANTS.get(trained, (trained,))
+    if baseline not in allowed:
+        raise UserInputError(f"a model trained as {trained!r} can be evaluated as "
+                             f"{', '.join(allowed)}, not {baseline!r}")
+    degree_bound = args.degree_bound or state.get("degree_bound")
+    if degree_bound is not None and degree_bound < 1:
+        raise UserInputError(f"--degree-bound must be at least 1, got {degree_bound}")
+    result = evaluate_comm(env, model, baseline, degree_bound, args.episodes, args.seed)
+    print(json.dumps(result.to_dict(), indent=2) if args.json else result.to_text())
+    return 0

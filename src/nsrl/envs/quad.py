@@ -1,0 +1,229 @@
+"""Quad: a 2-D quadcopter flying through a random tunnel it can sense (thesis §6.1, Fig. 6-2
+left, Fig. 6-17; reference §3.2).
+
+The copter moves right at a constant speed ``vx`` and controls only its vertical
+acceleration. Each control mode is a proportional controller on the vertical speed: with raw
+action ``(a0, a1)`` the acceleration is ``(vy - 0.4 a0) · 0.4 a1``, i.e. target speed
+``0.4 a0`` and gain ``0.4 a1``. The tunnel is a row of unit-length segments starting at
+x = 3; floor and ceiling (always 4 apart) climb or sink by 0.8 per segment and turn when the
+floor sinks below a random height in [0.5, 2] or the ceiling rises above one in [10, 12],
+both redrawn at every turn. The copter must not touch floor or ceiling.
+
+Training tunnels have 40 segments and the episode is *finite*: it succeeds on reaching the
+tunnel's end (x ≥ 3 + 40) safely. Test tunnels have 80 segments and the episode is
+*infinite*, as in the authors' evaluation: it must stay safe for (N + 3)/2 s (41.5 s, which
+at vx ≈ 2 also carries it past the tunnel's end) and transitions into ``end`` are ignored.
+Both are one parameterisation: ``params["infinite"]`` (0 or 1) adds the goal component
+"time still to survive" (time is the last state variable) and switches off ``end``
+(:meth:`TunnelQuad.is_infinite`), so the generic goal-reached rule of the executor ends a
+test rollout exactly when the required duration is over.
+
+Tunnels are padded arrays of :data:`MAX_SEGMENTS` floor/ceiling heights plus a segment count
+(``params["segments"]``), so one compiled function serves every tunnel length.
+
+Left out on purpose: the authors' state also carries a pitch angle and pitch rate, which
+start at 0 and never change (angular acceleration 0), so their pitch-limit safety term is
+always 0.
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Mapping
+
+import jax
+import jax.numpy as jnp
+
+from nsrl.envs.base import Array, Env, EnvError, EvalCaps, LearnDefaults, Params, SplitSpec
+
+X_OFFSET = 3.0  # x where the tunnel starts
+SEGMENT_LENGTH = 1.0
+FLOOR_START = 1.0  # heights before the first segment; the gap is always 4
+CEILING_START = 5.0
+STEP_HEIGHT = 0.8  # floor and ceiling move by ±0.8 per segment
+TURN_LOW_RANGE = (0.5, 2.0)  # the tunnel turns up when its floor sinks to this height...
+TURN_HIGH_RANGE = (10.0, 12.0)  # ...and down when its ceiling rises to this one
+WORLD_BOTTOM = 0.0
+WORLD_TOP = 12.0
+# The authors test the world limits at three points along the copter that all use the
+# centre's y, so a world-limit penetration counts three times (reference §8, item 8).
+WORLD_LIMIT_WEIGHT = 3.0
+NEAR_WINDOW = 0.6  # floor/ceiling heights "here" are the extremes over [x, x + 0.6]
+LOOKAHEAD = 10.0  # the distance sensors see this far ahead and read 10 when nothing is seen
+CENTRE_WEIGHT = 0.01  # teacher's objective: 0.01·|y − tunnel centre| per step
+ACTION_SCALE = 0.4  # target vy = 0.4 a0, gain = 0.4 a1
+START_VX = 2.0
+START_VY = 1.0
+INIT_NOISE = 0.04
+# Survival time of an infinite episode: the time to fly from x = 0 to the tunnel's end at
+# the nominal vx = 2, (N + 3)/2 s.
+SURVIVAL_SPEED = 2.0
+MAX_SEGMENTS = 160
+
+X, Y, VX, VY, TIME = range(5)
+
+
+def tunnel_geometry(count: Array) -> tuple[Array, Array, Array]:
+    """Segment start and end x, and the mask of real (not padding) segments."""
+    index = jnp.arange(MAX_SEGMENTS)
+    starts = X_OFFSET + SEGMENT_LENGTH * index
+    return starts, starts + SEGMENT_LENGTH, index < count
+
+
+def zigzag(turn_low: Array, turn_high: Array, redraw_low: Array, redraw_high: Array) -> tuple[Array, Array]:
+    """Floor and ceiling heights of :data:`MAX_SEGMENTS` segments.
+
+    Each segment is laid in the current direction (climbing first); the direction flips
+    after it when the floor has sunk to ``turn_low`` or the ceiling has climbed to
+    ``turn_high``, and the turn heights then become ``redraw_low[i]``/``redraw_high[i]``.
+    """
+    dtype = redraw_low.dtype
+
+    def lay(carry, redraw):
+        floor, ceiling, rising, low, high = carry
+        step = jnp.where(rising, STEP_HEIGHT, -STEP_HEIGHT).astype(dtype)
+        floor, ceiling = floor + step, ceiling + step
+        turn = (~rising & (floor <= low)) | (rising & (ceiling >= high))
+        low = jnp.where(turn, redraw[0], low)
+        high = jnp.where(turn, redraw[1], high)
+        return (floor, ceiling, rising ^ turn, low, high), (floor, ceiling)
+
+    start = (jnp.asarray(FLOOR_START, dtype), jnp.asarray(CEILING_START, dtype), jnp.asarray(True),
+             jnp.asarray(turn_low, dtype), jnp.asarray(turn_high, dtype))
+    _, (floor, ceiling) = jax.lax.scan(lay, start, (redraw_low, redraw_high))
+    return floor, ceiling
+
+
+class TunnelQuad(Env, abc.ABC):
+    """Shared dynamics, safety, goal and objective of :class:`Quad` and ``QuadPO``.
+
+    State ``(x, y, vx, vy, time)``; raw action ``(a0, a1)`` (target vertical speed and gain,
+    both scaled by 0.4). Parameters: ``segments`` (tunnel length, integer-valued),
+    ``infinite`` (0 or 1, see the module docstring), ``floor`` and ``ceiling`` (heights of
+    the :data:`MAX_SEGMENTS` padded segments).
+    """
+
+    state_names = ("x", "y", "vx", "vy", "time")
+    action_names = ("target_vy", "gain")
+    dt = 0.05
+    max_dt = 0.1  # dt_scale 1
+    infinite = False  # training episodes; test episodes are infinite per params
+    #: half-height of the x-window over which the objective measures the tunnel centre
+    centre_window: float = NEAR_WINDOW
+
+    @abc.abstractmethod
+    def tunnel(self, key: Array) -> tuple[Array, Array]:
+        """Floor and ceiling heights of one episode's padded tunnel."""
+
+    # -- parameters ----------------------------------------------------------------------
+    def sample_params(self, key: Array, split: SplitSpec = "train") -> Params:
+        ranges = self.resolve_split(split)
+        _check_range("segments", ranges["segments"], 1, MAX_SEGMENTS)
+        _check_range("infinite", ranges["infinite"], 0, 1)
+        k_count, k_infinite, k_tunnel = jax.random.split(key, 3)
+        count = jnp.round(jax.random.uniform(k_count, (), minval=ranges["segments"][0],
+                                             maxval=ranges["segments"][1]))
+        infinite = jnp.round(jax.random.uniform(k_infinite, (), minval=ranges["infinite"][0],
+                                                maxval=ranges["infinite"][1]))
+        floor, ceiling = self.tunnel(k_tunnel)
+        return {"segments": count, "infinite": infinite, "floor": floor, "ceiling": ceiling}
+
+    def is_infinite(self, params: Params) -> Array:
+        return params["infinite"] > 0.5
+
+    # -- dynamics --------------------------------------------------------------------------
+    def init(self, key: Array, params: Params) -> Array:
+        noise = jax.random.uniform(key, (4,), minval=-INIT_NOISE, maxval=INIT_NOISE)
+        centre = 0.5 * (params["floor"][0] + params["ceiling"][0])
+        start = jnp.stack([jnp.asarray(X_OFFSET), centre, jnp.asarray(START_VX), jnp.asarray(START_VY)])
+        return jnp.concatenate([start.astype(noise.dtype) + noise, jnp.zeros(1, noise.dtype)])
+
+    def step(self, state: Array, action: Array, params: Params, dt: Array | float | None = None) -> Array:
+        dt = self.dt if dt is None else dt
+        x, y, vx, vy, time = (state[i] for i in (X, Y, VX, VY, TIME))
+        accel = (vy - ACTION_SCALE * action[0]) * (ACTION_SCALE * action[1])
+        return jnp.stack([x + vx * dt, y + vy * dt, vx, vy + accel * dt, time + dt])
+
+    # -- tunnel sensing ----------------------------------------------------------------------
+    def near_bounds(self, state: Array, params: Params, window: float = NEAR_WINDOW) -> tuple[Array, Array]:
+        """Highest floor and lowest ceiling over segments overlapping [x, x + window],
+        within the world limits [0, 12]."""
+        x = state[X]
+        starts, ends, real = tunnel_geometry(params["segments"])
+        near = real & (starts <= x + window) & (x <= ends)
+        y_floor = jnp.maximum(WORLD_BOTTOM, jnp.max(jnp.where(near, params["floor"], -jnp.inf)))
+        y_ceiling = jnp.minimum(WORLD_TOP, jnp.min(jnp.where(near, params["ceiling"], jnp.inf)))
+        return y_floor, y_ceiling
+
+    def distances_ahead(self, state: Array, params: Params) -> tuple[Array, Array]:
+        """x-distance to the first segment (within 10 ahead) whose ceiling is below y, and
+        to the first whose floor is above y; 10 when there is none."""
+        x, y = state[X], state[Y]
+        starts, ends, real = tunnel_geometry(params["segments"])
+        ahead = real & (x <= ends) & (starts <= x + LOOKAHEAD)
+        gap = jax.nn.relu(starts - x)  # non-decreasing along the tunnel: the min is the first
+        to_ceiling = jnp.min(jnp.where(ahead & (params["ceiling"] < y), gap, LOOKAHEAD))
+        to_floor = jnp.min(jnp.where(ahead & (params["floor"] > y), gap, LOOKAHEAD))
+        return to_ceiling, to_floor
+
+    # -- specification -------------------------------------------------------------------
+    def safety_error(self, state: Array, params: Params) -> Array:
+        x, y = state[X], state[Y]
+        starts, ends, real = tunnel_geometry(params["segments"])
+        # Penetration of the centre point into a segment's floor or ceiling box is the
+        # smallest distance to leave the box (negative outside: relu gives 0).
+        inside_x = jnp.minimum(x - starts, ends - x)
+        below_floor = jax.nn.relu(jnp.minimum(inside_x, params["floor"] - y))
+        above_ceiling = jax.nn.relu(jnp.minimum(inside_x, y - params["ceiling"]))
+        tunnel = jnp.sum(jnp.where(real, below_floor + above_ceiling, 0.0))
+        world = jax.nn.relu(WORLD_BOTTOM - y) + jax.nn.relu(y - WORLD_TOP)
+        return tunnel + WORLD_LIMIT_WEIGHT * world
+
+    def goal_error_components(self, state: Array, params: Params) -> Array:
+        length = params["segments"] * SEGMENT_LENGTH
+        to_end = jax.nn.relu(X_OFFSET + length - state[X])
+        survival = (length + X_OFFSET) / SURVIVAL_SPEED
+        to_survive = params["infinite"] * jax.nn.relu(survival - state[TIME])
+        return jnp.stack([to_end, to_survive])
+
+    def objective(self, state: Array, params: Params) -> Array:
+        y_floor, y_ceiling = self.near_bounds(state, params, self.centre_window)
+        return CENTRE_WEIGHT * jnp.abs(state[Y] - 0.5 * (y_floor + y_ceiling))
+
+
+def _check_range(name: str, bounds: tuple[float, float], low: float, high: float) -> None:
+    if bounds[0] < low or bounds[1] > high:
+        raise EnvError(f"parameter {name!r}: range [{bounds[0]}, {bounds[1]}] outside [{low}, {high}]")
+
+
+class Quad(TunnelQuad):
+    """Quadcopter with floor/ceiling sensing in a random tunnel (the paper's "Quad")."""
+
+    name = "quad"
+    gym_id = "nsrl/Quad-v0"
+    #: x/5; 5·(y − floor here); 5·(ceiling here − y); distance ahead to a ceiling below y;
+    #: distance ahead to a floor above y (reference §3.2)
+    feature_names = ("0.2x", "5dy_floor", "5dy_ceiling", "dx_ceiling", "dx_floor")
+    splits: Mapping[str, Mapping[str, tuple[float, float]]] = {
+        "train": {"segments": (40.0, 40.0), "infinite": (0.0, 0.0)},
+        "test": {"segments": (80.0, 80.0), "infinite": (1.0, 1.0)},
+    }
+    # 50 mode switches, 100 steps · test_dt_scale 2 per mode; 5000 steps is the authors'
+    # episode cap (the 41.5 s test survival takes 830).
+    caps = EvalCaps(max_switches=50, steps_per_mode=200, max_steps=5000)
+    learn_defaults = LearnDefaults(
+        num_modes=2, num_segments=8, steps_per_segment=60, guard_depth=1, time_weight=0.001
+    )
+
+    def tunnel(self, key: Array) -> tuple[Array, Array]:
+        k_low, k_high = jax.random.split(key)
+        # One initial turn height and one redraw per segment, each uniform in its range.
+        low = jax.random.uniform(k_low, (MAX_SEGMENTS + 1,), minval=TURN_LOW_RANGE[0], maxval=TURN_LOW_RANGE[1])
+        high = jax.random.uniform(k_high, (MAX_SEGMENTS + 1,), minval=TURN_HIGH_RANGE[0], maxval=TURN_HIGH_RANGE[1])
+        return zigzag(low[0], high[0], low[1:], high[1:])
+
+    def features(self, state: Array, params: Params) -> Array:
+        y = state[Y]
+        y_floor, y_ceiling = self.near_bounds(state, params)
+        to_ceiling, to_floor = self.distances_ahead(state, params)
+        return jnp.stack([state[X] / 5.0, 5.0 * (y - y_floor), 5.0 * (y_ceiling - y), to_ceiling, to_floor])

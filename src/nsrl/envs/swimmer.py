@@ -1,0 +1,219 @@
+"""Swimmer: a 4-link MuJoCo swimmer in a viscous fluid, link-length generalization (thesis
+§6.1, Fig. 6-7, Fig. 6-15, Fig. 6-23; reference §3.8).
+
+The model is the authors' ``swimmer4.xml``, written here as :func:`swimmer_xml` with the link
+length as an argument: four capsules (radius 0.1, density 1000) joined by three hinges
+limited to ±100°, each driven by a motor of gear 150 with control in [−1, 1]; fluid density
+4000, viscosity 0.1, RK4 with a 0.01 s physics step, 4 physics steps per control step
+(0.04 s). Contacts are disabled (the original's ``collision="predefined"`` with no pairs; its
+floor plane is only drawn). It is stepped with MuJoCo MJX, so ``jit``, ``vmap`` and ``grad``
+work on it.
+
+Each control mode is a proportional controller on the joint angles: raw action ``a`` (3
+components) sets the target angles −0.4·a and the motor controls are
+``clip(−(q_joint + 0.4 a), −1, 1)``. The swimmer must move its torso origin to
+x ≥ ``distance`` within 50 s (an "infinite" system in the authors' sense: no end transitions;
+the 50 s are the evaluation cap ``caps.max_steps``).
+
+The link length is an episode parameter (train 1.0, test 0.75). MJX has no model compiler,
+so the model is compiled by MuJoCo at the link lengths :data:`NODE_LENGTHS` and every
+numeric model field is interpolated in the link length by the cubic through those nodes:
+masses, inertias, positions and sizes are polynomials of degree ≤ 3 in the length, so they
+are exact at every length; the few derived fields that are not (inverse-inertia constants of
+the constraint solver, mean statistics) are exact at the nodes, which include both split
+lengths.
+
+State: qpos (x, y, θ, θ1, θ2, θ3) then qvel (vx, vy, ω, ω1, ω2, ω3); x, y and θ are the
+torso's position and heading, θ1..θ3 the joint angles.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Mapping
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+from nsrl.envs.base import Array, Env, EvalCaps, LearnDefaults, Params
+
+LINK_RADIUS = 0.1
+LINK_DENSITY = 1000.0
+FLUID_DENSITY = 4000.0
+VISCOSITY = 0.1
+JOINT_RANGE_DEG = 100.0
+GEAR = 150.0
+ARMATURE = 0.1
+PHYSICS_STEP = 0.01
+FRAME_SKIP = 4  # physics steps per control step
+TARGET_SCALE = 0.4  # target joint angle = −0.4 a
+INIT_NOISE = 0.04
+DURATION = 50.0  # seconds allowed to reach the distance
+BACKWARD_WEIGHT = 0.1  # objective: 0.1·max(0, −vx) + 0.1·max(0, |y| − 1)
+LANE_HALF_WIDTH = 1.0
+NODE_LENGTHS = (0.5, 0.75, 1.0, 1.25)
+NQ = 6
+
+X, Y = 0, 1
+JOINTS = slice(3, 6)
+VX = NQ
+
+
+def swimmer_xml(link_length: float) -> str:
+    """MJCF of the 4-link swimmer with links of ``link_length`` (the authors' swimmer4.xml
+    for 1.0, swimmer4_small.xml for 0.75)."""
+    n = link_length
+    link = f'<geom fromto="0 0 0 {-n} 0 0"/>'
+    joint = '<joint axis="0 0 1" limited="true" name="{}" range="-{r} {r}" type="hinge"/>'
+    motor = '<motor ctrllimited="true" ctrlrange="-1 1" gear="{g}" joint="{}"/>'
+    return f"""<mujoco model="swimmer4">
+  <compiler angle="degree" inertiafromgeom="true"/>
+  <option density="{FLUID_DENSITY}" viscosity="{VISCOSITY}" integrator="RK4" timestep="{PHYSICS_STEP}">
+    <flag contact="disable"/>
+  </option>
+  <default>
+    <geom type="capsule" size="{LINK_RADIUS}" density="{LINK_DENSITY}"/>
+    <joint armature="{ARMATURE}"/>
+  </default>
+  <worldbody>
+    <body name="torso" pos="0 0 0">
+      <geom fromto="{2 * n} 0 0 {n} 0 0"/>
+      <joint axis="1 0 0" name="slider1" type="slide"/>
+      <joint axis="0 1 0" name="slider2" type="slide"/>
+      <joint axis="0 0 1" name="rot" type="hinge"/>
+      <body name="mid" pos="{n} 0 0">
+        {link}
+        {joint.format("rot2", r=JOINT_RANGE_DEG)}
+        <body name="back" pos="{-n} 0 0">
+          {link}
+          {joint.format("rot3", r=JOINT_RANGE_DEG)}
+          <body name="back2" pos="{-n} 0 0">
+            {link}
+            {joint.format("rot4", r=JOINT_RANGE_DEG)}
+          </body>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+  <actuator>
+    {motor.format("rot2", g=GEAR)}
+    {motor.format("rot3", g=GEAR)}
+    {motor.format("rot4", g=GEAR)}
+  </actuator>
+</mujoco>
+"""
+
+
+def mujoco_model(link_length: float) -> mujoco.MjModel:
+    """The CPU ``mujoco.MjModel`` of the swimmer."""
+    return mujoco.MjModel.from_xml_string(swimmer_xml(link_length))
+
+
+def _lagrange_weights(length: Array) -> Array:
+    """Weights of the cubic through :data:`NODE_LENGTHS` evaluated at ``length``."""
+    nodes = NODE_LENGTHS
+    rows = []
+    for i, xi in enumerate(nodes):
+        w = 1.0
+        for j, xj in enumerate(nodes):
+            if j != i:
+                w = w * (length - xj) / (xi - xj)
+        rows.append(w)
+    return jnp.stack(rows)
+
+
+@functools.lru_cache(maxsize=None)
+def _node_models(dtype: str) -> tuple[Any, list[Any], list[Array | None], Any]:
+    """MJX models at the node lengths, split into constant and length-dependent leaves.
+
+    Returns the pytree definition, the leaves of the first node model, the stacked node
+    values of each varying leaf (``None`` where all nodes agree) and a template Data.
+    ``dtype`` keys the cache so float32 and float64 (``jax_enable_x64``) models coexist.
+    """
+    with jax.ensure_compile_time_eval():  # the cache may first be filled while tracing
+        models = [mjx.put_model(mujoco_model(length)) for length in NODE_LENGTHS]
+        flat = [jax.tree_util.tree_flatten(m) for m in models]
+        treedef, leaves = flat[0][1], flat[0][0]
+        stacked: list[Array | None] = []
+        for column in zip(*(f[0] for f in flat)):
+            values = [np.asarray(v) for v in column]
+            if all(np.array_equal(values[0], v) for v in values[1:]):
+                stacked.append(None)
+            elif np.issubdtype(values[0].dtype, np.floating):
+                stacked.append(jnp.asarray(np.stack(values), dtype=values[0].dtype))
+            else:
+                raise ValueError("a non-float MJX model field depends on the link length")
+        return treedef, leaves, stacked, mjx.make_data(models[0])
+
+
+def mjx_model(length: Array) -> Any:
+    """The MJX swimmer model at link length ``length`` (traceable, differentiable)."""
+    treedef, leaves, stacked, _ = _node_models(str(jnp.zeros(()).dtype))
+    weights = _lagrange_weights(jnp.asarray(length))
+    blended = [leaf if values is None else jnp.tensordot(weights.astype(values.dtype), values, axes=1)
+               for leaf, values in zip(leaves, stacked)]
+    return jax.tree_util.tree_unflatten(treedef, blended)
+
+
+def _template_data() -> Any:
+    return _node_models(str(jnp.zeros(()).dtype))[3]
+
+
+class Swimmer(Env):
+    """State qpos ‖ qvel (12); parameters ``link_length`` and ``distance``; raw action
+    ``a`` (3 target joint angles, scaled by −0.4)."""
+
+    name = "swimmer"
+    gym_id = "nsrl/Swimmer-v0"
+    state_names = ("x", "y", "theta", "theta1", "theta2", "theta3",
+                   "vx", "vy", "omega", "omega1", "omega2", "omega3")
+    feature_names = state_names[2:]
+    action_names = ("target1", "target2", "target3")
+    dt = PHYSICS_STEP * FRAME_SKIP
+    max_dt = 0.1 / 1.25  # dt_scale 1.25
+    infinite = True
+    splits: Mapping[str, Mapping[str, tuple[float, float]]] = {
+        # Training distance 8 is the synthesis environment's default (the teacher's plans
+        # last at most 20 segments x 1.6 s); the test distance 10 is the thesis' (Fig. 6-7)
+        # and the RL environments' goal.
+        "train": {"link_length": (1.0, 1.0), "distance": (8.0, 8.0)},
+        "test": {"link_length": (0.75, 0.75), "distance": (10.0, 10.0)},
+    }
+    # 1000 mode switches, 20 steps · test_dt_scale 2 per mode; 50 s at 0.04 s per step.
+    caps = EvalCaps(max_switches=1000, steps_per_mode=40, max_steps=round(DURATION / (PHYSICS_STEP * FRAME_SKIP)))
+    learn_defaults = LearnDefaults(
+        num_modes=4, num_segments=20, steps_per_segment=20, guard_depth=2, time_weight=0.0
+    )
+
+    def init(self, key: Array, params: Params) -> Array:
+        return jax.random.uniform(key, (2 * NQ,), minval=-INIT_NOISE, maxval=INIT_NOISE)
+
+    def controls(self, state: Array, action: Array) -> Array:
+        """Motor controls of the proportional joint-angle controller."""
+        return jnp.clip(-(state[JOINTS] + TARGET_SCALE * action), -1.0, 1.0)
+
+    def step(self, state: Array, action: Array, params: Params, dt: Array | float | None = None) -> Array:
+        dt = self.dt if dt is None else dt
+        model = mjx_model(params["link_length"])
+        model = model.replace(opt=model.opt.replace(timestep=jnp.asarray(dt, state.dtype) / FRAME_SKIP))
+        data = _template_data().replace(qpos=state[:NQ], qvel=state[NQ:], ctrl=self.controls(state, action))
+        data = jax.lax.fori_loop(0, FRAME_SKIP, lambda _, d: mjx.step(model, d), data)
+        return jnp.concatenate([data.qpos, data.qvel])
+
+    def features(self, state: Array, params: Params) -> Array:
+        return state[2:]
+
+    def safety_error(self, state: Array, params: Params) -> Array:
+        return jnp.zeros((), state.dtype)  # no safety property
+
+    def goal_error_components(self, state: Array, params: Params) -> Array:
+        return jax.nn.relu(params["distance"] - state[X])[None]
+
+    def objective(self, state: Array, params: Params) -> Array:
+        backward = jax.nn.relu(-state[VX])
+        off_lane = jax.nn.relu(jnp.abs(state[Y]) - LANE_HALF_WIDTH)
+        return BACKWARD_WEIGHT * (backward + off_lane)
