@@ -5,9 +5,11 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from nsrl.cli import main
+from nsrl.cli.rollout_cmd import params_text
 from nsrl.viz import scene
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples" / "policies"
@@ -76,3 +78,7 @@ def test_rollout_plot_falls_back_to_states_and_actions(capsys, tmp_path, monkeyp
     assert main(["rollout", CAR_POLICY, "--param", "d=11.5", "--plot", str(target)]) == 0
     assert calls == [(("x", "y", "theta"), ("v", "w"))]
     assert _is_png(target)
+
+
+def test_array_valued_params_are_summarised():
+    assert params_text({"d": np.float32(11.2), "floor": np.zeros(160)}) == "d = 11.200, floor = [160 values]"

@@ -1,9 +1,10 @@
 """The environment contract on the car: jit, vmap and grad work; gradients are right.
 
-The finite-difference check runs in float64 (``jax.enable_x64``): in float32 a central
-difference with step h has rounding error ~1e-7/h on a cost of order 1, so no step makes it
-agree with the exact gradient to better than ~1e-3 relative, too loose to catch a subtly
-wrong derivative. In float64 the same check holds to ~1e-6.
+The finite-difference check runs in float64 (``jax.enable_x64``). In float32 a central
+difference of step h on this cost (~240, summed over 50 steps) has a rounding error of about
+240 · 6e-8 / h, which against the smaller gradient component (~6) forces a tolerance of order
+1e-3 whatever h is: too loose to catch a subtly wrong derivative. In float64 the two agree to
+~1e-8 (checked at rtol 1e-6).
 """
 
 from __future__ import annotations

@@ -38,6 +38,11 @@ class Toy(Env):
     splits = {"train": {"target": (0.5, 1.5)}, "test": {"target": (2.0, 3.0)}}
     caps = EvalCaps(max_switches=10, steps_per_mode=100, max_steps=500)
 
+    def sample_params(self, key, split="train"):
+        # An array-valued parameter too, as envs with generated courses have (the quad's tunnel).
+        params = super().sample_params(key, split)
+        return {**params, "profile": jnp.linspace(0.0, 1.0, 4) * params["target"]}
+
     def init(self, key, params):
         return jax.random.uniform(key, (1,), minval=-0.1, maxval=0.1)
 
@@ -176,6 +181,7 @@ def test_any_env_class_with_a_gym_id_is_registered(scratch_registry):
     check_env(env.unwrapped, skip_render_check=True)
     obs, info = env.reset(seed=0, options={"split": "test"})
     assert obs.shape == (1,) and 2.0 <= info["params"]["target"] <= 3.0
+    np.testing.assert_allclose(info["params"]["profile"][-1], info["params"]["target"])
 
 
 def test_gym_ids_are_read_from_source_or_class(scratch_registry):

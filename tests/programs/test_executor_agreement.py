@@ -40,7 +40,9 @@ MAX_ACTIONS = 3
 NO_CAP = 10**6
 NEAR = 1e-9
 
-values = st.floats(-3.0, 3.0, allow_nan=False, width=64)
+# Features and thresholds also come from a small grid, so that guard values of exactly zero
+# (the "≥ 0" boundary) and exact ties between guards are common, not measure-zero events.
+values = st.floats(-3.0, 3.0, allow_nan=False, width=64) | st.sampled_from((-1.0, -0.5, 0.0, 0.5, 1.0))
 
 
 def thresholds(num_features: int) -> st.SearchStrategy:
@@ -223,6 +225,18 @@ def test_tie_goes_to_the_lower_numbered_target(run_jax):
     modes, _, _ = _interpret(machine, [[0.0]] * STEPS, None, None)
     assert modes[0] == 1  # b, although c is listed first and both values are exactly 0
     _agree(machine, [[0.0]] * STEPS, None, None, run_jax)
+
+
+def test_a_guard_value_of_exactly_zero_switches(run_jax):
+    machine = StateMachine(
+        (Mode("a", (0.0,)), Mode("b", (1.0,))),
+        (Transition(START, "a", Threshold(0, "<=", 100.0)), Transition("a", "b", Threshold(0, ">=", 0.5))),
+        ("x",), ("u",),
+    )
+    features = [[0.0], [0.25], [0.5]] + [[0.0]] * (STEPS - 3)
+    modes, _, _ = _interpret(machine, features, None, None)
+    assert modes[:4] == [0, 0, 1, 1]
+    _agree(machine, features, None, None, run_jax)
 
 
 def test_entering_end_stops_before_acting(run_jax):

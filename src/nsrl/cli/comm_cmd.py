@@ -18,7 +18,7 @@ from tqdm import tqdm
 from nsrl.envs.multiagent import make, names
 from nsrl.errors import UserInputError
 from nsrl.learn.comm_baselines import BASELINES, TEST_TIME_VARIANTS
-from nsrl.learn.comm_checkpoint import has_checkpoint, load_model, read_state
+from nsrl.learn.comm_checkpoint import load_model, read_state
 from nsrl.learn.comm_eval import evaluate_comm
 from nsrl.learn.comm_teacher import CommTeacher, CommTeacherConfig, Progress
 
@@ -61,8 +61,8 @@ def run_train(args: argparse.Namespace) -> int:
                                checkpoint_every=args.checkpoint_every, degree_bound=args.degree_bound)
     teacher = CommTeacher(config)
     total = teacher.total_episodes(env)
-    done_before = (int(read_state(args.out)["episodes_done"])
-                   if args.resume and has_checkpoint(args.out) else 0)
+    teacher.check_checkpoint_dir(args.out, args.resume)
+    done_before = int(read_state(args.out)["episodes_done"]) if args.resume else 0
     recent: deque[float] = deque(maxlen=max(1, RUNNING_WINDOW // config.batch_size))
     bar = tqdm(total=total, initial=min(done_before, total), unit="ep", disable=args.quiet,
                desc=f"{args.task} {args.baseline}")

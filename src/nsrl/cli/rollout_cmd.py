@@ -6,6 +6,7 @@ import argparse
 from collections.abc import Mapping
 
 import jax
+import numpy as np
 
 from nsrl.cli.common import add_env_args, env_for, load_policy, parse_param
 from nsrl.envs.base import GOAL_REACHED_TOL, Env
@@ -61,14 +62,19 @@ def _ending(env: Env, trajectory: Trajectory, max_steps: int) -> str:
     return "the policy entered end"
 
 
-def describe(env: Env, params: Mapping[str, float], trajectory: Trajectory, rollout: RolloutData,
+def params_text(params: Mapping[str, np.ndarray], digits: int = 3) -> str:
+    """``d = 11.200``; array-valued parameters (a generated course) by their size only."""
+    return ", ".join(f"{k} = {float(v):.{digits}f}" if np.ndim(v) == 0 else f"{k} = [{np.size(v)} values]"
+                     for k, v in params.items())
+
+
+def describe(env: Env, params: Mapping[str, np.ndarray], trajectory: Trajectory, rollout: RolloutData,
              max_steps: int) -> str:
     """Multi-line report of one rollout: outcome, errors, time, how it ended, mode runs."""
     out = trajectory.outcome
     steps = int(trajectory.length)
-    setting = ", ".join(f"{k} = {v:.3f}" for k, v in params.items())
     return "\n".join([
-        f"{env.name} ({setting}): {'success' if bool(out.success) else 'failure'}",
+        f"{env.name} ({params_text(params)}): {'success' if bool(out.success) else 'failure'}",
         f"  summed safety error {float(out.safety):.4f}, final goal error {float(out.goal):.4f}",
         f"  time {steps * env.dt:.2f} s ({steps} steps), {int(out.switches)} mode entries; "
         f"ended: {_ending(env, trajectory, max_steps)}",
@@ -89,8 +95,8 @@ def run(args: argparse.Namespace) -> int:
     params = {k: v[0] for k, v in batch_params.items()}
     trajectory = record_rollout(env, compile_machine(machine), params, inits[0], env.caps, max_steps)
     rollout = RolloutData.from_trajectory(trajectory, machine, env.dt)
-    scalars = {k: float(v) for k, v in params.items()}
-    print(describe(env, scalars, trajectory, rollout, max_steps))
+    values = {k: np.asarray(v) for k, v in params.items()}
+    print(describe(env, values, trajectory, rollout, max_steps))
 
     if args.plot or args.actions_plot:
         # matplotlib is imported only here, so the other commands start fast.
@@ -99,9 +105,9 @@ def run(args: argparse.Namespace) -> int:
         from nsrl.viz.scene import plot_scene
 
         verdict = "success" if bool(trajectory.outcome.success) else "failure"
-        title = f"{env.name}: " + ", ".join(f"{k} = {v:.2f}" for k, v in scalars.items()) + f" ({verdict})"
+        title = f"{env.name}: {params_text(values, digits=2)} ({verdict})"
         if args.plot:
-            print(f"wrote {save_figure(plot_scene(env, rollout, scalars, title=title), args.plot)}")
+            print(f"wrote {save_figure(plot_scene(env, rollout, values, title=title), args.plot)}")
         if args.actions_plot:
             figure = plot_actions(rollout, env.action_names, title=title)
             print(f"wrote {save_figure(figure, args.actions_plot)}")

@@ -100,7 +100,7 @@ class NsrlGymEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         param_key, init_key = jax.random.split(key)
         self._params = self.nsrl_env.sample_params(param_key, ranges)
         self._state, features = _start(self.nsrl_env, init_key, self._params)
-        return np.asarray(features, np.float32), {"params": {k: float(v) for k, v in self._params.items()}}
+        return np.asarray(features, np.float32), {"params": _to_numpy(self._params)}
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self._state is None:
@@ -115,6 +115,11 @@ class NsrlGymEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         terminated = goal_error < GOAL_REACHED_TOL
         info = {"safety_error": safety_error, "goal_error": goal_error}
         return np.asarray(features, np.float32), reward, terminated, False, info
+
+
+def _to_numpy(params: Mapping[str, jax.Array]) -> dict[str, float | np.ndarray]:
+    """Episode parameters for ``info``: floats for scalars, arrays for arrays (a tunnel)."""
+    return {k: float(v) if np.ndim(v) == 0 else np.asarray(v) for k, v in params.items()}
 
 
 def _declared_gym_id(source_path: str, cls: str) -> str | None:

@@ -128,12 +128,8 @@ class CommTeacher:
         optimizer = optax.adam(c.learning_rate)
         total = self.total_episodes(env)
         record = self._record(env, seed)
-        if checkpoint_dir is not None and comm_checkpoint.has_checkpoint(checkpoint_dir) and not resume:
-            raise UserInputError(f"{checkpoint_dir} already holds a checkpoint; pass --resume to continue "
-                                 "it or choose another output directory")
+        self.check_checkpoint_dir(checkpoint_dir, resume)
         if resume:
-            if checkpoint_dir is None or not comm_checkpoint.has_checkpoint(checkpoint_dir):
-                raise UserInputError(f"nothing to resume: no checkpoint in {checkpoint_dir}")
             model, opt_state, saved = comm_checkpoint.load_training(checkpoint_dir, optimizer)
             self._check_compatible(saved, record, checkpoint_dir)
             updates_done = int(saved["updates_done"])
@@ -177,6 +173,16 @@ class CommTeacher:
         if last_saved < total_updates:
             save(total_updates)
         return model
+
+    @staticmethod
+    def check_checkpoint_dir(checkpoint_dir: str | Path | None, resume: bool) -> None:
+        """Raise :class:`UserInputError` unless ``fit`` can use ``checkpoint_dir`` as asked."""
+        exists = checkpoint_dir is not None and comm_checkpoint.has_checkpoint(checkpoint_dir)
+        if exists and not resume:
+            raise UserInputError(f"{checkpoint_dir} already holds a checkpoint; pass --resume to continue "
+                                 "it or choose another output directory")
+        if resume and not exists:
+            raise UserInputError(f"nothing to resume: no checkpoint in {checkpoint_dir}")
 
     def _record(self, env: MultiAgentEnv, seed: int) -> dict[str, Any]:
         return {

@@ -163,6 +163,10 @@ class Falsifier:
         states = np.stack([np.broadcast_to(np.asarray(v, dtype=float), (points.shape[0],)) for v in state0], axis=1)
         return run_batch(model, self.tables, states, params, plan, self.bounds, self.check_goal, self.rng)
 
+    def run_strategy(self, points: np.ndarray, strategy: Strategy) -> BatchResult:
+        """Every point against one fixed adversary."""
+        return self._run(points, self._plan_fixed([strategy], points.shape[0]))
+
     def search(self, points: np.ndarray, strategies: list[Strategy], mixed: int = 0) -> tuple[list[Candidate], np.ndarray]:
         """Run every fixed strategy from every point (plus ``mixed`` random mixed runs per point).
 

@@ -60,6 +60,10 @@ class Limits:
     """Resources of one propagation; exceeding them fails the box (it is then split)."""
 
     max_symbolic_states: int = 48
+    #: a refutation needs the box to behave coherently; give up sooner
+    max_symbolic_states_must: int = 6
+    #: total (symbolic states × steps) a must-analysis may spend before giving up
+    max_branch_steps_must: int = 1500
     #: branches merge when their hull is at most this much wider than either (state units)
     merge_tolerance: float = 0.003
     shave_iterations: int = 5
@@ -188,6 +192,8 @@ class Propagator:
         state0 = model.initial_state(ARB, {n: init[n] for n in model.init_names}, params)
         box0 = [arb_bounds(v) for v in state0] + [arb_bounds(params[n]) for n in self.param_names]
         current = [_Sym(tables.start, 0, 0, 0, box0)]
+        cap_states = limits.max_symbolic_states_must if must else limits.max_symbolic_states
+        branch_steps = 0
         max_branches = 1
         all_goal = True
 
@@ -277,13 +283,15 @@ class Propagator:
                         all_goal = False
                         continue
                     children.append(_Sym(mode, entries, lo, hi, next_box))
-            current = self._merge(children)
+            current = self._merge(children, None if must else cap_states)
             if self.trace is not None:
                 self.trace(t + 1, current)
             max_branches = max(max_branches, len(current))
-            if len(current) > limits.max_symbolic_states:
-                return fail(f"more than {limits.max_symbolic_states} symbolic states at step {t + 1}", t,
-                            current[0].box)
+            branch_steps += len(current)
+            if must and branch_steps > limits.max_branch_steps_must:
+                return fail(f"must-analysis budget of {limits.max_branch_steps_must} branch-steps spent", t, current[0].box)
+            if len(current) > cap_states:
+                return fail(f"more than {cap_states} symbolic states at step {t + 1}", t, current[0].box)
         else:
             if current:
                 if must:
@@ -293,7 +301,7 @@ class Propagator:
             return ReachResult(REFUTED, reason="every branch violates", max_branches=max_branches)
         return ReachResult(PROVED, complete=all_goal, max_branches=max_branches)
 
-    def _merge(self, children: list[_Sym]) -> list[_Sym]:
+    def _merge(self, children: list[_Sym], cap: int | None) -> list[_Sym]:
         """Merge branches in the same mode with the same number of entries when that is cheap.
 
         Branches that switched at different steps (or along different switch histories) sit
@@ -301,7 +309,8 @@ class Propagator:
         hull would contain states no trajectory reaches. Two branches are merged only when
         their hull exceeds the wider of the two by at most ``merge_tolerance`` (in units of
         ``state_scale``) in every state dimension; when more than ``max_symbolic_states``
-        remain, the closest pairs are merged anyway (sound, at the price of precision).
+        remain, the closest pairs are merged anyway (sound, at the price of precision);
+        ``cap=None`` (must-analysis) never forces a merge, so the analysis fails instead.
         """
         limits = self.limits
         groups: dict[tuple[int, int], list[_Sym]] = {}
@@ -314,7 +323,7 @@ class Propagator:
             else:
                 members.append(child)
         total = sum(len(m) for m in groups.values())
-        while total > limits.max_symbolic_states:
+        while cap is not None and total > cap:
             best: tuple[float, list[_Sym], int, int] | None = None
             for members in groups.values():
                 for i in range(len(members)):

@@ -173,45 +173,107 @@ class _Worker:
             result.verdict, result.reason = UNSAFE, "every initial state violates under a fixed adversary"
             return result
         start = time.perf_counter()
-        candidates = self._falsify(box, job.hints)
-        result.falsify_s = time.perf_counter() - start
-        result.candidate = candidates[0] if candidates else None
-        start = time.perf_counter()
         try:
-            strategy: Strategy | None = None
+            if job.hints:
+                # The parent was broken by these adversaries: they usually break this half too.
+                outcome = self._refute(job, list(job.hints), deadline, result)
+                if outcome is not None:
+                    return outcome
+            t_falsify = time.perf_counter()
+            candidates = self._falsify(box, job.hints)
+            result.falsify_s += time.perf_counter() - t_falsify
             if candidates:
-                tried = list(dict.fromkeys(list(job.hints) + [c.strategy for c in candidates if c.strategy]))[:3]
-                if not tried:
-                    tried = list(self.strategies[:2])
-                r = None
-                for s in tried:
-                    r = self.propagator.run(box, s, deadline)
-                    result.propagations += 1
-                    if r.status == REFUTED:
-                        result.verdict = UNSAFE
-                        result.reason = "every initial state violates under a fixed adversary"
-                        return result
-                strategy = tried[0] if tried else None
-                hints = tuple(tried)
-                failure = r if r is not None else self.propagator.run(box, None, deadline)
-            else:
-                r = self.propagator.run(box, None, deadline)
-                result.propagations += 1
-                if r.status == PROVED:
-                    result.verdict = SAFE if r.complete else SAFE_TO_BOUND
+                result.candidate = candidates[0]
+                strategies = [c.strategy for c in candidates if c.strategy is not None]
+                outcome = self._refute(job, strategies or list(self.strategies[:1]), deadline, result)
+                if outcome is not None:
+                    return outcome
+                # The adversaries broke inner points only: split the relatively widest side.
+                result.reason = "a counterexample was found inside the box but at no corner"
+                if job.depth >= cfg.max_depth or time.time() > deadline:
                     return result
-                hints = job.hints
-                failure = r
-            if job.depth >= cfg.max_depth or time.time() > deadline:
-                result.reason = ("a counterexample was found in the box but not for all of it; " if candidates else "") \
-                    + failure.reason
+                relative = [w / r if r > 0 else 0.0 for w, r in zip(box.widths, self.root.widths)]
+                low, high = box.split(int(np.argmax(relative)))
+                hints = tuple(dict.fromkeys(strategies))[:3]
+                result.verdict = "split"
+                result.children = [_Job(low, job.depth + 1, hints), _Job(high, job.depth + 1, hints)]
                 return result
-            children = self._split(job, strategy, hints, deadline, result)
-            result.verdict, result.children = "split", children
-            result.reason = failure.reason
+            r = self.propagator.run(box, None, deadline)
+            result.propagations += 1
+            if r.status == PROVED:
+                result.verdict = SAFE if r.complete else SAFE_TO_BOUND
+                return result
+            result.reason = r.reason
+            if job.depth >= cfg.max_depth or time.time() > deadline:
+                return result
+            result.verdict, result.children = "split", self._split(job, None, (), deadline, result)
             return result
         finally:
-            result.reach_s = time.perf_counter() - start
+            result.reach_s = time.perf_counter() - start - result.falsify_s
+
+    def _refute(self, job: _Job, strategies: list[Strategy], deadline: float,
+                result: _JobResult) -> _JobResult | None:
+        """Try to refute the whole box under fixed adversaries, else split it; ``None`` if
+        no adversary breaks any corner of the box.
+
+        The must-analysis only pays off when the fixed adversary breaks the whole box, so it
+        is tried only if it breaks every corner and the centre; otherwise the box is split
+        along the dimension across whose opposite faces the adversary's effect (the worst
+        penetration) differs most.
+        """
+        box = job.box
+        strategies = list(dict.fromkeys(strategies))[:3]
+        corners = np.array(box.corners() + [box.center], dtype=float)
+        best: tuple[float, Strategy, np.ndarray] | None = None
+        t_falsify = time.perf_counter()
+        runs = [(s, self.falsifier.run_strategy(corners, s)) for s in strategies]
+        result.falsify_s += time.perf_counter() - t_falsify
+        for strategy, run in runs:
+            broken = run.violation != 0
+            if not broken.any():
+                continue
+            if bool(broken.all()):
+                r = self.propagator.run(box, strategy, deadline)
+                result.propagations += 1
+                if r.status == REFUTED:
+                    result.verdict = UNSAFE
+                    result.reason = "every initial state violates under a fixed adversary"
+                    return result
+            score = float(broken.mean())
+            if best is None or score > best[0]:
+                best = (score, strategy, run.score(self.config.check_goal))
+        if best is None:
+            return None
+        result.reason = "a fixed adversary breaks part of the box"
+        if job.depth >= self.config.max_depth or time.time() > deadline:
+            return result
+        _, strategy, scores = best
+        axis = self._phase_axis(box, corners[:-1], scores[:-1])
+        low, high = box.split(axis)
+        hints = (strategy,) + tuple(s for s in strategies if s != strategy)
+        result.verdict = "split"
+        result.children = [_Job(low, job.depth + 1, hints), _Job(high, job.depth + 1, hints)]
+        return result
+
+    def _phase_axis(self, box: Box, corners: np.ndarray, scores: np.ndarray) -> int:
+        """The dimension across whose opposite faces the adversary's effect differs most."""
+        relative = [w / r if r > 0 else 0.0 for w, r in zip(box.widths, self.root.widths)]
+        scores = np.where(np.isfinite(scores), scores, -1.0)
+        best_axis, best_key = 0, (-1.0, -1.0)
+        index = {tuple(c): j for j, c in enumerate(corners.tolist())}
+        for i, w in enumerate(box.widths):
+            if w <= 0:
+                continue
+            diffs = []
+            for j, c in enumerate(corners.tolist()):
+                if c[i] == box.low[i]:
+                    partner = index.get(tuple(c[:i] + [box.high[i]] + c[i + 1:]))
+                    if partner is not None:
+                        diffs.append(abs(float(scores[j]) - float(scores[partner])))
+            key = (float(np.mean(diffs)) if diffs else 0.0, relative[i])
+            if key > best_key:
+                best_axis, best_key = i, key
+        return best_axis
 
     def _split(self, job: _Job, strategy: Strategy | None, hints: tuple[Strategy, ...], deadline: float,
                result: _JobResult) -> list[_Job]:

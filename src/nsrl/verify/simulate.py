@@ -83,8 +83,12 @@ def _stack(values: Sequence) -> np.ndarray:
 
 def run_batch(model: VerificationModel, tables: Tables, states: np.ndarray, params: dict[str, np.ndarray],
               plan: BatchPlan, bounds: Bounds, check_goal: bool = True,
-              rng: np.random.Generator | None = None) -> BatchResult:
-    """Simulate ``N`` perturbed rollouts in lock-step (float64 NumPy)."""
+              rng: np.random.Generator | None = None, stop_on_violation: bool = True) -> BatchResult:
+    """Simulate ``N`` perturbed rollouts in lock-step (float64 NumPy).
+
+    With ``stop_on_violation`` a run ends at its first violation (``worst_margin`` is then
+    the penetration at that step), which is all the falsifier needs.
+    """
     rng = rng or np.random.default_rng(0)
     n_runs = states.shape[0]
     k = tables.num_modes
@@ -111,10 +115,10 @@ def run_batch(model: VerificationModel, tables: Tables, states: np.ndarray, para
     option_log: list[np.ndarray] = []
     mode_log: list[np.ndarray] = []
 
+    features = _stack(model.features(NUMPY, list(state.T), params))  # (N, F)
     for t in range(bounds.max_steps):
         if done.all():
             break
-        features = _stack(model.features(NUMPY, list(state.T), params))  # (N, F)
         if n_options == 1:
             option = np.zeros(n_runs, dtype=np.int64)
         else:
@@ -174,8 +178,12 @@ def run_batch(model: VerificationModel, tables: Tables, states: np.ndarray, para
         nxt = _stack(model.step(NUMPY, list(state.T), list(action.T), params, bounds.dt))
         nxt = nxt + plan.disturbance[rows, option, source]
         state = np.where(acting[:, None], nxt, state)
-        margin = model.worst_margin(NUMPY, list(state.T), params)
-        if margin is not None:
+        next_features, margins = model.observe(NUMPY, list(state.T), params)
+        features = _stack(next_features)
+        if margins:
+            margin = margins[0]
+            for m in margins[1:]:
+                margin = np.maximum(margin, m)
             margin = np.broadcast_to(np.asarray(margin, dtype=float), (n_runs,))
             worst = np.where(acting, np.maximum(worst, margin), worst)
             hit = acting & (margin > 0.0) & (violation == NONE)
@@ -188,6 +196,8 @@ def run_batch(model: VerificationModel, tables: Tables, states: np.ndarray, para
         out_of_steps = acting & (steps >= bounds.max_steps)
         stop = np.where(reached, GOAL, np.where(broken, NONFINITE, np.where(out_of_steps, STEP_BOUND, stop)))
         done = done | reached | broken | out_of_steps
+        if stop_on_violation:
+            done = done | (violation != NONE)
     stop = np.where(~done, STEP_BOUND, stop)
     empty = np.zeros((0, n_runs))
     return BatchResult(

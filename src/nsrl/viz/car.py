@@ -16,6 +16,7 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Polygon, Rectangle
+from numpy.typing import ArrayLike
 
 from nsrl.envs import car
 from nsrl.viz.data import RolloutData, mode_runs
@@ -31,7 +32,7 @@ def footprints(states: np.ndarray) -> np.ndarray:
     return np.asarray(_corners(states[:, 0], states[:, 1], states[:, 2]))
 
 
-def plot_car_scene(rollout: RolloutData, params: Mapping[str, float], every: int = 25,
+def plot_car_scene(rollout: RolloutData, params: Mapping[str, ArrayLike], every: int = 25,
                    title: str | None = None) -> Figure:
     """Draw one car rollout; ``params["d"]`` is the front car's centre ``y``.
 

@@ -12,6 +12,7 @@ import importlib
 from collections.abc import Mapping
 
 from matplotlib.figure import Figure
+from numpy.typing import ArrayLike
 
 from nsrl.envs.base import Env
 from nsrl.viz.data import RolloutData
@@ -23,7 +24,7 @@ SCENES: dict[str, str] = {
 }
 
 
-def plot_scene(env: Env, rollout: RolloutData, params: Mapping[str, float],
+def plot_scene(env: Env, rollout: RolloutData, params: Mapping[str, ArrayLike],
                title: str | None = None) -> Figure:
     """The env's scene if it has one, else state components and actions against time."""
     target = SCENES.get(env.name)

@@ -17,14 +17,16 @@ FORMATION = ["random-cross", "random-grid"]
 
 
 @functools.lru_cache(maxsize=None)
-def _jitted_sampler(name, setting):
-    env = make(name)
-    return jax.jit(lambda key: env.sample_params(key, setting))
+def _jitted_scene(name):
+    return jax.jit(make(name).scene)
 
 
 def sample(name, seed, setting=None):
-    """``sample_params`` compiled once per (env, setting): sampling runs scans."""
-    return _jitted_sampler(name, setting)(jax.random.PRNGKey(seed))
+    """``sample_params(PRNGKey(seed), setting)`` with its scene compiled once per env."""
+    env = make(name)
+    k_setting, k_scene = jax.random.split(jax.random.PRNGKey(seed))
+    array = env.sample_setting(k_setting) if setting is None else env.setting_array(setting)
+    return _jitted_scene(name)(k_scene, array)
 
 
 def test_registry_lists_every_task_and_rejects_unknown_names():
@@ -46,6 +48,14 @@ def test_original_constants():
     assert make("random-cross").test_settings == ("0", "1", "0,2", "0,1", "0,1,2", "0,1,2,3")
     assert make("random-grid").test_settings == ("rlu", "url", "ull", "rrd")
     assert make("random-grid-noisy").link_failure == 0.5
+
+
+def test_sample_helper_agrees_with_sample_params():
+    env = make("random-cross")
+    direct = env.sample_params(jax.random.PRNGKey(3), "0,2")
+    helped = sample("random-cross", 3, "0,2")
+    for name in direct:
+        np.testing.assert_array_equal(direct[name], helped[name])
 
 
 def test_box_formation_keeps_spacing_and_stays_in_the_box():

@@ -75,6 +75,10 @@ class VerificationModel(abc.ABC):
     def goal_components(self, ops, state: Sequence[Number], params: Mapping[str, Number]) -> list[Number]:
         """Non-negative goal-error components (``env.goal_error_components``)."""
 
+    def observe(self, ops, state: Sequence[Number], params: Mapping[str, Number]) -> tuple[list[Number], list[Number]]:
+        """Features and safety margins of one state (models may share work between the two)."""
+        return self.features(ops, state, params), self.safety_margins(ops, state, params)
+
     # -- conveniences ------------------------------------------------------------------
     def safety_error(self, ops, state: Sequence[Number], params: Mapping[str, Number]) -> Number:
         total: Number = ops.const(0.0)

@@ -58,8 +58,11 @@ class CarModel(VerificationModel):
 
     def features(self, ops, state: Sequence[Number], params: Mapping[str, Number]) -> list[Number]:
         x, y, theta = state
-        d = params["d"]
-        corners = self._corners(ops, x, y, ops.cos(theta), ops.sin(theta))
+        return self._features(ops, x, y, theta, params["d"], self._corners(ops, x, y, ops.cos(theta), ops.sin(theta)))
+
+    @staticmethod
+    def _features(ops, x: Number, y: Number, theta: Number, d: Number,
+                  corners: list[tuple[Number, Number]]) -> list[Number]:
         front = back = None
         for vx, vy in corners:
             beside = sim.LANE_INNER_X - vx
@@ -71,9 +74,19 @@ class CarModel(VerificationModel):
 
     def safety_margins(self, ops, state: Sequence[Number], params: Mapping[str, Number]) -> list[Number]:
         x, y, theta = state
-        d = params["d"]
+        c, s = ops.cos(theta), ops.sin(theta)
+        return self._margins(ops, x, y, c, s, params["d"], self._corners(ops, x, y, c, s))
+
+    def observe(self, ops, state: Sequence[Number], params: Mapping[str, Number]) -> tuple[list[Number], list[Number]]:
+        x, y, theta = state
         c, s = ops.cos(theta), ops.sin(theta)
         corners = self._corners(ops, x, y, c, s)
+        return (self._features(ops, x, y, theta, params["d"], corners),
+                self._margins(ops, x, y, c, s, params["d"], corners))
+
+    @staticmethod
+    def _margins(ops, x: Number, y: Number, c: Number, s: Number, d: Number,
+                 corners: list[tuple[Number, Number]]) -> list[Number]:
         circles = [(x + o * c, y + o * s, sim.BIG_CIRCLE_RADIUS) for o in _OFFSETS]
         circles += [(vx, vy, sim.CORNER_RADIUS) for vx, vy in corners]
         margins: list[Number] = []
