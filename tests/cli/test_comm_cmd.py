@@ -11,6 +11,8 @@ from nsrl.cli import main
     (["train-comm", "random-grid", "--out", "{tmp}/a", "--batch", "0"], "batch_size"),
     (["train-comm", "random-grid", "--out", "{tmp}/a", "--resume"], "nothing to resume"),
     (["eval-comm", "{tmp}/missing"], "state.json"),
+    (["train-comm", "random-grid", "--out", "{tmp}/a", "--baseline", "dist", "--degree-bound", "0"],
+     "degree bound"),
 ])
 def test_bad_input_is_a_one_line_error(tmp_path, capsys, argv, message):
     status = main([a.format(tmp=tmp_path) for a in argv])

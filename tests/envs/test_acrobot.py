@@ -39,7 +39,8 @@ def reference_derivatives(s: np.ndarray, m1: float, m2: float) -> tuple[float, .
     d1 = m1 * lc**2 + m2 * (1.0 + lc**2 + 2 * lc * math.cos(t2)) + i1 + i2
     d2 = m2 * (lc**2 + lc * math.cos(t2)) + i2
     phi2 = m2 * lc * 9.8 * math.cos(t1 + t2 - math.pi / 2)
-    phi1 = -m2 * lc * w2**2 * math.sin(t2) - 2 * m2 * lc * w2 * w1 * math.sin(t2) + (m1 * lc + m2) * 9.8 * math.cos(t1 - math.pi / 2) + phi2
+    phi1 = (-m2 * lc * w2**2 * math.sin(t2) - 2 * m2 * lc * w2 * w1 * math.sin(t2)
+            + (m1 * lc + m2) * 9.8 * math.cos(t1 - math.pi / 2) + phi2)
     a2 = (tau + d2 / d1 * phi1 - m2 * lc * w1**2 * math.sin(t2) - phi2) / (m2 * lc**2 + i2 - d2**2 / d1)
     return w1, w2, -(d2 * a2 + phi1) / d1, a2, 0.0
 

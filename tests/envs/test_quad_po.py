@@ -41,8 +41,8 @@ def test_tunnel_is_the_fixed_zigzag(env):
     expected = reference_tunnel(120)
     np.testing.assert_allclose(floor[0, :120], expected[:, 0], atol=1e-4)
     np.testing.assert_allclose(ceiling[0, :120], expected[:, 1], atol=1e-4)
-    assert floor[0, :120].min() == pytest.approx(0.2, abs=1e-4) and floor[0, :120].max() == pytest.approx(6.6, abs=1e-4)
-    assert ceiling[0, :120].min() == pytest.approx(4.2, abs=1e-4) and ceiling[0, :120].max() == pytest.approx(10.6, abs=1e-4)
+    np.testing.assert_allclose([floor[0, :120].min(), floor[0, :120].max()], [0.2, 6.6], atol=1e-4)
+    np.testing.assert_allclose([ceiling[0, :120].min(), ceiling[0, :120].max()], [4.2, 10.6], atol=1e-4)
     np.testing.assert_array_equal(params["segments"], [120.0, 120.0])
 
 

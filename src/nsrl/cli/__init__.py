@@ -21,6 +21,7 @@ COMMAND_MODULES = [
     "nsrl.cli.comm_cmd",
     "nsrl.cli.show_cmd",
     "nsrl.cli.rollout_cmd",
+    "nsrl.cli.verify_cmd",
 ]
 
 

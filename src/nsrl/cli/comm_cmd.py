@@ -66,21 +66,29 @@ def run_train(args: argparse.Namespace) -> int:
     recent: deque[float] = deque(maxlen=max(1, RUNNING_WINDOW // config.batch_size))
     bar = tqdm(total=total, initial=min(done_before, total), unit="ep", disable=args.quiet,
                desc=f"{args.task} {args.baseline}")
+    # (episodes done, seconds) at the first and the latest update; the reported rate leaves
+    # out the first update, which includes compilation
+    timing: dict[str, tuple[int, float]] = {}
 
     def progress(p: Progress) -> None:
         recent.append(p.loss_per_step)
         bar.update(config.batch_size)
         bar.set_postfix(loss=f"{sum(recent) / len(recent):.2f}")
+        timing.setdefault("first", (p.episodes_done, p.elapsed_seconds))
+        timing["last"] = (p.episodes_done, p.elapsed_seconds)
 
     try:
         teacher.fit(env, seed=args.seed, checkpoint_dir=args.out, resume=args.resume, callback=progress)
     finally:
         bar.close()
-    if recent:
-        print(f"trained {args.task} {args.baseline}: {total} episodes, running loss per step "
-              f"{sum(recent) / len(recent):.3f}; saved in {args.out}")
-    else:
+    if not recent:
         print(f"{args.out} already holds {total} trained episodes")
+        return 0
+    (first_done, first_time), (last_done, last_time) = timing["first"], timing["last"]
+    rate = (f", {(last_done - first_done) / (last_time - first_time):.2f} episodes/s after the first update"
+            if last_done > first_done else "")
+    print(f"trained {args.task} {args.baseline}: {total} episodes (batch {config.batch_size}), "
+          f"running loss per step {sum(recent) / len(recent):.3f}{rate}; saved in {args.out}")
     return 0
 
 
@@ -93,9 +101,7 @@ def run_eval(args: argparse.Namespace) -> int:
     if baseline not in allowed:
         raise UserInputError(f"a model trained as {trained!r} can be evaluated as "
                              f"{', '.join(allowed)}, not {baseline!r}")
-    degree_bound = args.degree_bound or state.get("degree_bound")
-    if degree_bound is not None and degree_bound < 1:
-        raise UserInputError(f"--degree-bound must be at least 1, got {degree_bound}")
+    degree_bound = args.degree_bound if args.degree_bound is not None else state.get("degree_bound")
     result = evaluate_comm(env, model, baseline, degree_bound, args.episodes, args.seed)
     print(json.dumps(result.to_dict(), indent=2) if args.json else result.to_text())
     return 0

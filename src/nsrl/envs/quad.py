@@ -94,7 +94,7 @@ def zigzag(turn_low: Array, turn_high: Array, redraw_low: Array, redraw_high: Ar
     return floor, ceiling
 
 
-class TunnelQuad(Env, abc.ABC):
+class TunnelQuad(Env):
     """Shared dynamics, safety, goal and objective of :class:`Quad` and ``QuadPO``.
 
     State ``(x, y, vx, vy, time)``; raw action ``(a0, a1)`` (target vertical speed and gain,
@@ -108,7 +108,7 @@ class TunnelQuad(Env, abc.ABC):
     dt = 0.05
     max_dt = 0.1  # dt_scale 1
     infinite = False  # training episodes; test episodes are infinite per params
-    #: half-height of the x-window over which the objective measures the tunnel centre
+    #: the objective's tunnel centre is taken over the segments overlapping [x, x + this]
     centre_window: float = NEAR_WINDOW
 
     @abc.abstractmethod

@@ -7,7 +7,8 @@ limited to ±100°, each driven by a motor of gear 150 with control in [−1, 1]
 4000, viscosity 0.1, RK4 with a 0.01 s physics step, 4 physics steps per control step
 (0.04 s). Contacts are disabled (the original's ``collision="predefined"`` with no pairs; its
 floor plane is only drawn). It is stepped with MuJoCo MJX, so ``jit``, ``vmap`` and ``grad``
-work on it.
+work on it; the gradient ignores the joint-limit forces (see :func:`simulate`), which is
+exact while no joint sits at its limit.
 
 Each control mode is a proportional controller on the joint angles: raw action ``a`` (3
 components) sets the target angles −0.4·a and the motor controls are
@@ -19,9 +20,10 @@ The link length is an episode parameter (train 1.0, test 0.75). MJX has no model
 so the model is compiled by MuJoCo at the link lengths :data:`NODE_LENGTHS` and every
 numeric model field is interpolated in the link length by the cubic through those nodes:
 masses, inertias, positions and sizes are polynomials of degree ≤ 3 in the length, so they
-are exact at every length; the few derived fields that are not (inverse-inertia constants of
-the constraint solver, mean statistics) are exact at the nodes, which include both split
-lengths.
+are exact at every length. The only fields that are not (``dof_invweight0`` and
+``body_invweight0``, which scale the softness of the joint limits, and ``actuator_acc0``,
+unused by motors) are exact at the nodes, which include both split lengths, and within a few
+per cent between them; lengths outside the nodes' range are refused.
 
 State: qpos (x, y, θ, θ1, θ2, θ3) then qvel (vx, vy, ω, ω1, ω2, ω3); x, y and θ are the
 torso's position and heading, θ1..θ3 the joint angles.
@@ -39,7 +41,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from nsrl.envs.base import Array, Env, EvalCaps, LearnDefaults, Params
+from nsrl.envs.base import Array, Env, EnvError, EvalCaps, LearnDefaults, Params, SplitSpec
 
 LINK_RADIUS = 0.1
 LINK_DENSITY = 1000.0
@@ -127,11 +129,12 @@ def _lagrange_weights(length: Array) -> Array:
 
 
 @functools.lru_cache(maxsize=None)
-def _node_models(dtype: str) -> tuple[Any, list[Any], list[Array | None], Any]:
+def _node_models(dtype: str) -> tuple[Any, list[Any], list[Array | None], tuple[Any, Any]]:
     """MJX models at the node lengths, split into constant and length-dependent leaves.
 
     Returns the pytree definition, the leaves of the first node model, the stacked node
-    values of each varying leaf (``None`` where all nodes agree) and a template Data.
+    values of each varying leaf (``None`` where all nodes agree) and template Data with and
+    without room for the joint-limit constraints.
     ``dtype`` keys the cache so float32 and float64 (``jax_enable_x64``) models coexist.
     """
     with jax.ensure_compile_time_eval():  # the cache may first be filled while tracing
@@ -147,7 +150,10 @@ def _node_models(dtype: str) -> tuple[Any, list[Any], list[Array | None], Any]:
                 stacked.append(jnp.asarray(np.stack(values), dtype=values[0].dtype))
             else:
                 raise ValueError("a non-float MJX model field depends on the link length")
-        return treedef, leaves, stacked, mjx.make_data(models[0])
+        unconstrained = mujoco_model(NODE_LENGTHS[0])
+        unconstrained.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
+        templates = (mjx.make_data(models[0]), mjx.make_data(mjx.put_model(unconstrained)))
+        return treedef, leaves, stacked, templates
 
 
 def mjx_model(length: Array) -> Any:
@@ -159,8 +165,45 @@ def mjx_model(length: Array) -> Any:
     return jax.tree_util.tree_unflatten(treedef, blended)
 
 
-def _template_data() -> Any:
-    return _node_models(str(jnp.zeros(()).dtype))[3]
+def _template_data(joint_limits: bool) -> Any:
+    return _node_models(str(jnp.zeros(()).dtype))[3][0 if joint_limits else 1]
+
+
+def _simulate(state: Array, ctrl: Array, length: Array, dt: Array, joint_limits: bool = True) -> Array:
+    """:data:`FRAME_SKIP` physics steps of ``dt / FRAME_SKIP`` with fixed controls; without
+    ``joint_limits`` the constraint solver (whose only constraints they are) is skipped."""
+    model = mjx_model(length)
+    options: dict[str, Any] = {"timestep": dt / FRAME_SKIP}
+    if not joint_limits:
+        options["disableflags"] = model.opt.disableflags | mjx.DisableBit.CONSTRAINT
+    model = model.replace(opt=model.opt.replace(**options))
+    data = _template_data(joint_limits).replace(qpos=state[:NQ], qvel=state[NQ:], ctrl=ctrl)
+    data = jax.lax.fori_loop(0, FRAME_SKIP, lambda _, d: mjx.step(model, d), data)
+    return jnp.concatenate([data.qpos, data.qvel])
+
+
+@jax.custom_vjp
+def simulate(state: Array, ctrl: Array, length: Array, dt: Array) -> Array:
+    """One control step of the swimmer: qpos ‖ qvel after ``dt`` with motor controls ``ctrl``.
+
+    The values are MuJoCo's, joint limits included. MJX solves the limit constraints in a
+    ``while_loop``, which reverse-mode autodiff cannot traverse, so the gradient is that of
+    the same step without the limits: exact while no joint is at its ±100° limit (then the
+    limits exert no force), an approximation while one is. ``jvp`` is not available.
+    """
+    return _simulate(state, ctrl, length, dt)
+
+
+def _simulate_fwd(state: Array, ctrl: Array, length: Array, dt: Array) -> tuple[Array, tuple[Array, ...]]:
+    return _simulate(state, ctrl, length, dt), (state, ctrl, length, dt)
+
+
+def _simulate_bwd(inputs: tuple[Array, ...], cotangent: Array) -> tuple[Array, ...]:
+    _, vjp = jax.vjp(lambda *args: _simulate(*args, joint_limits=False), *inputs)
+    return vjp(cotangent)
+
+
+simulate.defvjp(_simulate_fwd, _simulate_bwd)
 
 
 class Swimmer(Env):
@@ -189,6 +232,13 @@ class Swimmer(Env):
         num_modes=4, num_segments=20, steps_per_segment=20, guard_depth=2, time_weight=0.0
     )
 
+    def sample_params(self, key: Array, split: SplitSpec = "train") -> Params:
+        low, high = self.resolve_split(split)["link_length"]
+        if low < NODE_LENGTHS[0] or high > NODE_LENGTHS[-1]:
+            raise EnvError(f"parameter 'link_length': range [{low}, {high}] outside "
+                           f"[{NODE_LENGTHS[0]}, {NODE_LENGTHS[-1]}], where the model is interpolated")
+        return super().sample_params(key, split)
+
     def init(self, key: Array, params: Params) -> Array:
         return jax.random.uniform(key, (2 * NQ,), minval=-INIT_NOISE, maxval=INIT_NOISE)
 
@@ -198,11 +248,7 @@ class Swimmer(Env):
 
     def step(self, state: Array, action: Array, params: Params, dt: Array | float | None = None) -> Array:
         dt = self.dt if dt is None else dt
-        model = mjx_model(params["link_length"])
-        model = model.replace(opt=model.opt.replace(timestep=jnp.asarray(dt, state.dtype) / FRAME_SKIP))
-        data = _template_data().replace(qpos=state[:NQ], qvel=state[NQ:], ctrl=self.controls(state, action))
-        data = jax.lax.fori_loop(0, FRAME_SKIP, lambda _, d: mjx.step(model, d), data)
-        return jnp.concatenate([data.qpos, data.qvel])
+        return simulate(state, self.controls(state, action), params["link_length"], jnp.asarray(dt, state.dtype))
 
     def features(self, state: Array, params: Params) -> Array:
         return state[2:]

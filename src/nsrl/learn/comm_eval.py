@@ -71,7 +71,7 @@ class CommEvaluation:
         names = list(self.summary)
         width = max(len("setting"), *(len(str(s.setting or "random")) for s in self.settings), len("mean"))
         head = f"{self.task}  baseline {self.baseline}  (d0 = {self.degree_bound})"
-        lines = [head, "  ".join(["setting".ljust(width)] + [n.rjust(16) for n in names])]
+        lines = [head, "  ".join(["setting".ljust(width)] + [n.rjust(17) for n in names])]
         for s in self.settings:
             cells = [f"{s.metrics[n].mean:9.3f} ±{s.metrics[n].std:6.3f}" for n in names]
             lines.append("  ".join([str(s.setting or "random").ljust(width)] + cells))
@@ -87,7 +87,7 @@ def evaluate_comm(env: MultiAgentEnv, model: CommTransformer, baseline: str,
     episodes = env.test_episodes if episodes is None else episodes
     if episodes < 1:
         raise UserInputError(f"episodes must be at least 1, got {episodes}")
-    mask = BaselineMask(baseline, degree_bound or env.comm_defaults.degree_bound)
+    mask = BaselineMask(baseline, env.comm_defaults.degree_bound if degree_bound is None else degree_bound)
     root = jax.random.PRNGKey(seed)
     results = []
     for index, setting in enumerate(env.test_settings):

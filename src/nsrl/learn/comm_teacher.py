@@ -9,7 +9,7 @@ task configuration every episode, 10k episodes by default.
 
 The original updated after every single episode. Here ``batch_size`` episodes are
 simulated side by side with ``vmap`` and one Adam step is taken on their mean loss
-(default 4: about 1.5× the episodes per second of one-episode updates on the 2-core
+(default 4: 1.1–1.8× the episodes per second of one-episode updates on the 2-core
 machine, at a quarter of the updates). The same machinery trains the ``dist`` and
 ``no-comm`` baselines from scratch, with their masks in place during training.
 
@@ -69,6 +69,8 @@ class CommTeacherConfig:
         for name in ("batch_size", "checkpoint_every", "model_dim", "ff_dim"):
             if getattr(self, name) < 1:
                 raise UserInputError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if self.degree_bound is not None and self.degree_bound < 1:
+            raise UserInputError(f"degree bound must be at least 1, got {self.degree_bound}")
         if self.episodes is not None and self.episodes < 1:
             raise UserInputError(f"episodes must be at least 1, got {self.episodes}")
         if not self.learning_rate > 0:
@@ -102,7 +104,8 @@ class CommTeacher:
 
     def mask(self, env: MultiAgentEnv) -> BaselineMask:
         """The attention mask used during training."""
-        return BaselineMask(self.config.baseline, self.config.degree_bound or env.comm_defaults.degree_bound)
+        bound = self.config.degree_bound
+        return BaselineMask(self.config.baseline, env.comm_defaults.degree_bound if bound is None else bound)
 
     def total_episodes(self, env: MultiAgentEnv) -> int:
         """Episodes to train, rounded up to whole batches."""
@@ -160,16 +163,23 @@ class CommTeacher:
             })
 
         every = math.ceil(c.checkpoint_every / c.batch_size)
-        for u in range(updates_done, total_updates):
-            model, opt_state, loss = update(model, opt_state, jax.random.fold_in(update_keys, u))
-            loss_per_step = float(loss) / env.horizon
-            history.append([(u + 1) * c.batch_size, loss_per_step])
-            if callback is not None:
-                callback(Progress((u + 1) * c.batch_size, total, loss_per_step,
-                                  elapsed_before + time.perf_counter() - start))
-            if u + 1 - last_saved >= every:
-                save(u + 1)
-                last_saved = u + 1
+        done = updates_done
+        try:
+            for u in range(updates_done, total_updates):
+                model, opt_state, loss = update(model, opt_state, jax.random.fold_in(update_keys, u))
+                done = u + 1
+                loss_per_step = float(loss) / env.horizon
+                history.append([done * c.batch_size, loss_per_step])
+                if callback is not None:
+                    callback(Progress(done * c.batch_size, total, loss_per_step,
+                                      elapsed_before + time.perf_counter() - start))
+                if done - last_saved >= every:
+                    save(done)
+                    last_saved = done
+        except KeyboardInterrupt:
+            if done > last_saved:  # keep every finished update: --resume continues from here
+                save(done)
+            raise
         if last_saved < total_updates:
             save(total_updates)
         return model

@@ -59,9 +59,9 @@ def _xavier_linear(key: Array, in_dim: int, out_dim: int, fan_out: int) -> eqx.n
 
     ``fan_out`` is that of the original fused projection matrix, whose init is reproduced.
     """
-    layer = eqx.nn.Linear(in_dim, out_dim, key=key)
     bound = math.sqrt(6.0 / (in_dim + fan_out))
     weight = jax.random.uniform(key, (out_dim, in_dim), minval=-bound, maxval=bound)
+    layer = eqx.nn.Linear(in_dim, out_dim, key=key)  # its own init is replaced below
     return eqx.tree_at(lambda m: (m.weight, m.bias), layer, (weight, jnp.zeros(out_dim)))
 
 

@@ -72,6 +72,16 @@ class FloatOps:
         """``if_nonneg`` where ``condition ≥ 0``, else ``otherwise``."""
         return if_nonneg if condition >= 0.0 else otherwise
 
+    @staticmethod
+    def sqr(a: float) -> float:
+        return a * a
+
+    @staticmethod
+    def abs_wrapped(a: float, period: float) -> float:
+        """``|mod(a + period/2, period) − period/2|`` (an angle's distance from 0)."""
+        half = 0.5 * period
+        return abs(math.fmod(math.fmod(a + half, period) + period, period) - half)
+
 
 class NumpyOps:
     """Element-wise NumPy arrays: many simulations in lock-step."""
@@ -101,6 +111,15 @@ class NumpyOps:
     @staticmethod
     def select(condition: np.ndarray, if_nonneg: np.ndarray, otherwise: np.ndarray) -> np.ndarray:
         return np.where(condition >= 0.0, if_nonneg, otherwise)
+
+    @staticmethod
+    def sqr(a: np.ndarray) -> np.ndarray:
+        return a * a
+
+    @staticmethod
+    def abs_wrapped(a: np.ndarray, period: float) -> np.ndarray:
+        half = 0.5 * period
+        return np.abs(np.mod(a + half, period) - half)
 
 
 def _arb(value: Number) -> arb:
@@ -170,6 +189,44 @@ class ArbOps:
         if c < 0:
             return _arb(otherwise)
         return _arb(if_nonneg).union(_arb(otherwise))
+
+    @staticmethod
+    def sqr(a: Number) -> arb:
+        # From the endpoints: a ball product x·x (or python-flint's x**2, which can even be
+        # NaN for a ball around 0) is not tight and not non-negative.
+        x = _arb(a)
+        low, high = x.lower(), x.upper()
+        low_sq, high_sq = low * low, high * high
+        if x >= 0 or x <= 0:
+            return low_sq.union(high_sq)
+        return _ZERO.union(low_sq).union(high_sq)
+
+    @classmethod
+    def abs_wrapped(cls, a: Number, period: float) -> arb:
+        """``|mod(a + period/2, period) − period/2|``, evaluated piece by piece.
+
+        Over a ball that crosses a wrap point the two sides map to opposite ends of
+        ``[−period/2, period/2)``; taking ``|·|`` of each piece before the union keeps
+        the enclosure tight (both ends are far from 0).
+        """
+        x = _arb(a) + 0.5 * period
+        p = arb(period)
+        k_low = (x.lower() / p).floor()
+        k_high = (x.upper() / p).floor()
+        if not (k_low.is_exact() and k_high.is_exact()):
+            return arb(0).union(arb(0.5 * period))
+        lo, hi = int(k_low.unique_fmpz()), int(k_high.unique_fmpz())
+        if hi - lo > 1:
+            return arb(0).union(arb(0.5 * period))
+        half = arb(0.5 * period)
+        if lo == hi:
+            return cls.abs(x - lo * p - half)
+        # Split at the wrap point (lo + 1)·period; each side is one affine piece.
+        cut = (lo + 1) * p
+        left = arb_from_bounds(arb_bounds(x)[0], arb_bounds(cut)[1]) - lo * p - half
+        right = arb_from_bounds(arb_bounds(cut)[0], arb_bounds(x)[1]) - hi * p - half
+        left_abs, right_abs = cls.abs(left), cls.abs(right)
+        return left_abs.union(right_abs)
 
 
 _ZERO = arb(0)

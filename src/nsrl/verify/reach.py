@@ -63,7 +63,7 @@ class Limits:
     #: a refutation needs the box to behave coherently; give up sooner
     max_symbolic_states_must: int = 6
     #: total (symbolic states × steps) a must-analysis may spend before giving up
-    max_branch_steps_must: int = 1500
+    max_branch_steps_must: int = 800
     #: branches merge when their hull is at most this much wider than either (state units)
     merge_tolerance: float = 0.003
     shave_iterations: int = 5
@@ -253,14 +253,21 @@ class Propagator:
                     elif self._dist_ball is not None:
                         nxt = [v + self._dist_ball for v in nxt]
                     worst = model.worst_margin(ARB, nxt, params)
+                    next_box = [arb_bounds(v) for v in nxt] + box[self.n_state:]
                     if worst is not None:
                         if must:
                             if bool(worst > 0):
                                 continue  # every point of this branch collides now: refuted branch
+                            if not bool(worst <= 0):
+                                # Part of the branch certainly collides now; follow the rest.
+                                rest = shave(next_box, lambda b: not bool(
+                                    model.worst_margin(ARB, *self._split(b)) > 0), limits.shave_iterations)
+                                if rest is None:
+                                    continue
+                                next_box = rest
                         elif not bool(worst <= 0):
                             return fail(f"possible safety violation at step {t + 1} in mode "
                                         f"{tables.mode_name(mode)}", t, box)
-                    next_box = [arb_bounds(v) for v in nxt] + box[self.n_state:]
                     if any(not (h - l <= limits.max_width) for l, h in next_box[: self.n_state]):
                         return fail(f"enclosure too wide at step {t + 1}", t, next_box)
                     goal = model.goal_error(ARB, nxt, params)

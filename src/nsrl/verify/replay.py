@@ -149,10 +149,13 @@ def replay_jax(env: Env, machine: StateMachine, cex: Counterexample, bounds: Bou
 
     if "scan" not in _JITTED:
         _JITTED["scan"] = jax.jit(_replay_scan, static_argnames=("env", "steps_per_mode", "max_switches", "dt"))
-    arrays = compile_machine(machine)
+    from nsrl.programs.executor import guard_nodes
+
+    needed = max((guard_nodes(t.guard) for t in machine.transitions), default=1)
+    arrays = compile_machine(machine, max_nodes=max(4, 1 << (needed - 1).bit_length()))  # few shapes, few compiles
     k = machine.num_modes
     steps = max(1, len(cex.noise))
-    padded = 1 << (steps - 1).bit_length()  # one compilation per power of two
+    padded = max(64, 1 << (steps - 1).bit_length())  # one compilation per power of two
     noise = np.zeros((padded, env.feature_dim), dtype=np.float32)
     if cex.noise:
         noise[:steps] = np.asarray(cex.noise, dtype=np.float32).reshape(steps, env.feature_dim)

@@ -23,9 +23,15 @@ class BoxVerdict:
     verdict: str
     depth: int
     reason: str = ""  # why a box is unknown, or how it was refuted
+    #: for refuted boxes, the fixed adversary (noise offset and disturbance per source
+    #: mode, start last) under which every initial state of the box violates
+    strategy: dict[str, Any] | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        return {"box": self.box.to_json(), "verdict": self.verdict, "depth": self.depth, "reason": self.reason}
+        out = {"box": self.box.to_json(), "verdict": self.verdict, "depth": self.depth, "reason": self.reason}
+        if self.strategy is not None:
+            out["adversary"] = self.strategy
+        return out
 
 
 @dataclass

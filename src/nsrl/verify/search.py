@@ -136,9 +136,11 @@ class _JobResult:
     children: list[_Job] = field(default_factory=list)
     candidate: Candidate | None = None
     reason: str = ""
+    strategy: Strategy | None = None  # the fixed adversary that refuted the box
     propagations: int = 0
     falsify_s: float = 0.0
     reach_s: float = 0.0
+    cpu_s: float = 0.0
 
 
 class _Worker:
@@ -163,14 +165,22 @@ class _Worker:
                                self.falsifier.rng, corners=False)
         return self.falsifier.search(points, strategies, mixed=self.config.box_mixed)[0]
 
+    def run(self, job: _Job, deadline: float) -> _JobResult:
+        """Process one box and account the CPU time it took."""
+        cpu = time.process_time()
+        result = self.process(job, deadline)
+        result.cpu_s = time.process_time() - cpu
+        return result
+
     def process(self, job: _Job, deadline: float) -> _JobResult:
         box, cfg = job.box, self.config
         result = _JobResult(box, job.depth, UNKNOWN)
         if job.known == PROVED:
             result.verdict = SAFE if job.known_complete else SAFE_TO_BOUND
             return result
-        if job.known == REFUTED:
+        if job.known == REFUTED and job.hints:
             result.verdict, result.reason = UNSAFE, "every initial state violates under a fixed adversary"
+            result.strategy = job.hints[0]
             return result
         start = time.perf_counter()
         try:
@@ -225,23 +235,26 @@ class _Worker:
         strategies = list(dict.fromkeys(strategies))[:3]
         corners = np.array(box.corners() + [box.center], dtype=float)
         best: tuple[float, Strategy, np.ndarray] | None = None
-        t_falsify = time.perf_counter()
-        runs = [(s, self.falsifier.run_strategy(corners, s)) for s in strategies]
-        result.falsify_s += time.perf_counter() - t_falsify
-        for strategy, run in runs:
+        for strategy in strategies:
+            t_falsify = time.perf_counter()
+            run = self.falsifier.run_strategy(corners, strategy)
+            result.falsify_s += time.perf_counter() - t_falsify
             broken = run.violation != 0
             if not broken.any():
                 continue
+            score = float(broken.mean())
+            if best is None or score > best[0]:
+                best = (score, strategy, run.score(self.config.check_goal))
             if bool(broken.all()):
+                # One must-analysis per box: the first adversary that breaks every corner.
                 r = self.propagator.run(box, strategy, deadline)
                 result.propagations += 1
                 if r.status == REFUTED:
                     result.verdict = UNSAFE
                     result.reason = "every initial state violates under a fixed adversary"
+                    result.strategy = strategy
                     return result
-            score = float(broken.mean())
-            if best is None or score > best[0]:
-                best = (score, strategy, run.score(self.config.check_goal))
+                break
         if best is None:
             return None
         result.reason = "a fixed adversary breaks part of the box"
@@ -310,7 +323,7 @@ def _init_worker(payload: tuple) -> None:
 
 def _run_job(job: _Job, deadline: float) -> _JobResult:
     assert _WORKER is not None
-    return _WORKER.process(job, deadline)
+    return _WORKER.run(job, deadline)
 
 
 def _bounds(config: VerifyConfig, env_name: str) -> Bounds:
@@ -363,7 +376,10 @@ def verify(machine: StateMachine, env: Env, split: Any = "test", init_box: Box |
     t1 = time.perf_counter()
     payload = (machine.to_dict(), env.name, config, root, box_strategies)
     verdicts: list[BoxVerdict] = []
-    candidates: list[Candidate] = list(root_candidates[:50])
+    best_per_point: dict[tuple, Candidate] = {}
+    for cand in root_candidates:  # best first: keep each point's worst violation
+        best_per_point.setdefault((cand.point, cand.kind), cand)
+    candidates: list[Candidate] = list(best_per_point.values())[:50]
     counter = itertools.count()
     queue: list[tuple[float, int, _Job]] = []
 
@@ -372,7 +388,7 @@ def verify(machine: StateMachine, env: Env, split: Any = "test", init_box: Box |
 
     push(_Job(root, 0))
     stats = {"boxes_processed": 0, "propagations": 0, "max_depth": 0, "jobs": config.jobs,
-             "falsify_s": 0.0, "reach_s": 0.0}
+             "falsify_s": 0.0, "reach_s": 0.0, "cpu_s": 0.0}
     decided = {"proven": 0.0, "refuted": 0.0}
 
     def absorb(res: _JobResult) -> None:
@@ -381,13 +397,15 @@ def verify(machine: StateMachine, env: Env, split: Any = "test", init_box: Box |
         stats["max_depth"] = max(stats["max_depth"], res.depth)
         stats["falsify_s"] += res.falsify_s
         stats["reach_s"] += res.reach_s
+        stats["cpu_s"] += res.cpu_s
         if res.candidate is not None and len(candidates) < 400:
             candidates.append(res.candidate)
         if res.verdict == "split":
             for child in res.children:
                 push(child)
             return
-        verdicts.append(BoxVerdict(res.box, res.verdict, res.depth, res.reason))
+        verdicts.append(BoxVerdict(res.box, res.verdict, res.depth, res.reason,
+                                   res.strategy.to_json() if res.strategy is not None else None))
         vol = res.box.volume(root)
         if res.verdict in (SAFE, SAFE_TO_BOUND):
             decided["proven"] += vol
@@ -402,7 +420,7 @@ def verify(machine: StateMachine, env: Env, split: Any = "test", init_box: Box |
     if config.jobs == 1:
         worker = _Worker(*payload)
         while queue and time.time() < loop_deadline:
-            absorb(worker.process(heapq.heappop(queue)[2], loop_deadline))
+            absorb(worker.run(heapq.heappop(queue)[2], loop_deadline))
     else:
         context = multiprocessing.get_context("spawn")
         pool = ProcessPoolExecutor(max_workers=config.jobs, mp_context=context, initializer=_init_worker,
@@ -455,7 +473,10 @@ def _replayed_counterexamples(env: Env, model: VerificationModel, tables: Tables
     found: list[Counterexample] = []
     if config.max_counterexamples <= 0:
         return found
-    ordered = sorted(candidates, key=lambda c: -c.score)
+    unique: dict[tuple, Candidate] = {}
+    for c in candidates:
+        unique.setdefault((c.point, c.kind), c)
+    ordered = sorted(unique.values(), key=lambda c: -c.score)
     kinds_seen: set[int] = set()
     first = [c for c in ordered if not (c.kind in kinds_seen or kinds_seen.add(c.kind))]
     ordered = first + [c for c in ordered if c not in first]

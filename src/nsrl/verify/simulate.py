@@ -16,13 +16,13 @@ rollout once the goal error is below 0.01.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
 from nsrl.envs.base import GOAL_REACHED_TOL, SUCCESS_GOAL_MAX
 from nsrl.programs.interpreter import Interpreter
-from nsrl.programs.statemachine import END
+from nsrl.programs.statemachine import END, START
 from nsrl.verify.config import Bounds
 from nsrl.verify.guards import Tables, guard_value
 from nsrl.verify.models.base import VerificationModel
@@ -226,11 +226,15 @@ class PythonTrace:
 
 def run_python(model: VerificationModel, tables: Tables, state0: Sequence[float], params: dict[str, float],
                noise: Sequence[Sequence[float]], disturbance: Sequence[Sequence[float]] | None,
-               bounds: Bounds, check_goal: bool = True) -> PythonTrace:
+               bounds: Bounds, check_goal: bool = True,
+               adversary: Callable[[int, int], tuple[Sequence[float], Sequence[float] | None]] | None = None,
+               ) -> PythonTrace:
     """Replay one perturbed rollout with Python floats and the reference interpreter.
 
     ``noise[t]`` is added to the features read at step ``t`` and ``disturbance[t]`` (if
     given) to the state after step ``t``; steps beyond the given sequences are unperturbed.
+    Alternatively ``adversary(t, source_mode)`` returns step ``t``'s noise and disturbance
+    from the mode in force at the start of the step (``K`` = start), e.g. a fixed adversary.
     """
     machine = tables.machine
     policy = Interpreter(machine, steps_per_mode=bounds.steps_per_mode, max_switches=bounds.max_switches)
@@ -245,7 +249,13 @@ def run_python(model: VerificationModel, tables: Tables, state0: Sequence[float]
     zero_f = [0.0] * model.feature_dim
     for t in range(bounds.max_steps):
         features = model.features(FLOAT, state, params)
-        e = noise[t] if t < len(noise) else zero_f
+        w: Sequence[float] | None = None
+        if adversary is not None:
+            e, w = adversary(t, tables.num_modes if policy.mode == START else index[policy.mode])
+        else:
+            e = noise[t] if t < len(noise) else zero_f
+            if disturbance is not None and t < len(disturbance):
+                w = disturbance[t]
         action = policy.act([f + de for f, de in zip(features, e)])
         if action is None:
             if policy.mode == END:
@@ -259,8 +269,8 @@ def run_python(model: VerificationModel, tables: Tables, state0: Sequence[float]
                     violation, violation_step = SHORT_OF_GOAL, t
             break
         state = model.step(FLOAT, state, action, params, bounds.dt)
-        if disturbance is not None and t < len(disturbance):
-            state = [s + w for s, w in zip(state, disturbance[t])]
+        if w is not None:
+            state = [s + dw for s, dw in zip(state, w)]
         states.append(list(state))
         modes.append(index[policy.mode])
         actions.append([float(a) for a in action])

@@ -1,7 +1,5 @@
 """The chapter-7 environments: sampling, dynamics, loss, masks, jit/vmap/grad."""
 
-import functools
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -14,19 +12,6 @@ from nsrl.envs.multiagent.random_cross import start_centers
 from nsrl.errors import UserInputError
 
 FORMATION = ["random-cross", "random-grid"]
-
-
-@functools.lru_cache(maxsize=None)
-def _jitted_scene(name):
-    return jax.jit(make(name).scene)
-
-
-def sample(name, seed, setting=None):
-    """``sample_params(PRNGKey(seed), setting)`` with its scene compiled once per env."""
-    env = make(name)
-    k_setting, k_scene = jax.random.split(jax.random.PRNGKey(seed))
-    array = env.sample_setting(k_setting) if setting is None else env.setting_array(setting)
-    return _jitted_scene(name)(k_scene, array)
 
 
 def test_registry_lists_every_task_and_rejects_unknown_names():
@@ -50,14 +35,6 @@ def test_original_constants():
     assert make("random-grid-noisy").link_failure == 0.5
 
 
-def test_sample_helper_agrees_with_sample_params():
-    env = make("random-cross")
-    direct = env.sample_params(jax.random.PRNGKey(3), "0,2")
-    helped = sample("random-cross", 3, "0,2")
-    for name in direct:
-        np.testing.assert_array_equal(direct[name], helped[name])
-
-
 def test_box_formation_keeps_spacing_and_stays_in_the_box():
     points = np.asarray(box_formation(jax.random.PRNGKey(0), 10, jnp.array([3.0, -1.0]), 1.25, 0.5))
     assert np.all(np.abs(points - [3.0, -1.0]) <= 1.25)
@@ -68,7 +45,7 @@ def test_box_formation_keeps_spacing_and_stays_in_the_box():
 @pytest.mark.parametrize("setting,present", [("0", [0]), ("0,2", [0, 2]), ("1,3,0", [0, 1, 3])])
 def test_cross_setting_places_groups_in_their_boxes(setting, present):
     env = make("random-cross")
-    params = sample(env.name, 1, setting)
+    params = env.sample_params(jax.random.PRNGKey(1), setting)
     mask = np.asarray(params["agent_mask"])
     assert mask.sum() == 10 * len(present)
     centers = np.asarray(start_centers())
@@ -113,7 +90,7 @@ def test_bad_settings_are_user_errors(name, setting):
 
 def test_formation_loss_matches_the_ramp_penalties():
     env = make("random-grid")
-    params = sample(env.name, 0, "rlu")
+    params = env.sample_params(jax.random.PRNGKey(0), "rlu")
     # only agents 0, 1 (group 0) and 10 (group 1) are real
     params = dict(params, agent_mask=jnp.isin(jnp.arange(30), jnp.array([0, 1, 10])))
     state = params["goals"]
@@ -134,7 +111,7 @@ def test_formation_loss_matches_the_ramp_penalties():
 
 def test_speed_is_norm_clipped_and_padding_is_frozen():
     env = make("random-cross")
-    params = sample(env.name, 4, "0,2")
+    params = env.sample_params(jax.random.PRNGKey(4), "0,2")
     state = env.init(params)
     action = jnp.tile(jnp.array([30.0, 40.0]), (40, 1))
     moved = env.step(state, action, params) - state
@@ -149,7 +126,7 @@ def test_speed_is_norm_clipped_and_padding_is_frozen():
 def test_padded_agents_never_affect_real_agents(name):
     env = make(name)
     setting = "0,2" if name == "random-cross" else "rlu"
-    params = sample(env.name, 5, setting)
+    params = env.sample_params(jax.random.PRNGKey(5), setting)
     if name == "random-grid":  # pad the mid group by hand: the mask alone decides
         params = dict(params, agent_mask=jnp.arange(30) // 10 != 1)
     real = params["agent_mask"]
@@ -172,7 +149,7 @@ def test_padded_agents_never_affect_real_agents(name):
 
 def test_relative_observations_are_noisy_offsets():
     env = make("random-cross")
-    params = sample(env.name, 9, "0,1,2,3")
+    params = env.sample_params(jax.random.PRNGKey(9), "0,1,2,3")
     state = env.init(params)
     obs = env.observe(jax.random.PRNGKey(10), state, params)
     exact = state[None, :, :] - state[:, None, :]
@@ -182,13 +159,13 @@ def test_relative_observations_are_noisy_offsets():
 
 
 def test_links_exclude_self_padding_and_fail_half_the_time():
-    params = sample("random-cross", 11, "0,2")
+    params = make("random-cross").sample_params(jax.random.PRNGKey(11), "0,2")
     links = np.asarray(make("random-cross").links(jax.random.PRNGKey(0), params))
     real = np.asarray(params["agent_mask"])
     assert links.sum() == 20 * 19 and not links.diagonal().any()
     assert not links[~real].any() and not links[:, ~real].any()
     noisy = make("random-grid-noisy")
-    p = sample(noisy.name, 12)
+    p = noisy.sample_params(jax.random.PRNGKey(12))
     many = np.asarray(jax.vmap(lambda k: noisy.links(k, p))(jax.random.split(jax.random.PRNGKey(13), 200)))
     assert not many[:, np.eye(30, dtype=bool)].any()
     assert abs(many.sum() / (200 * 30 * 29) - 0.5) < 0.01
@@ -196,7 +173,7 @@ def test_links_exclude_self_padding_and_fail_half_the_time():
 
 def test_unlabeled_goals_observation_order_and_coverage_loss():
     env = make("unlabeled-goals")
-    params = sample(env.name, 14)
+    params = env.sample_params(jax.random.PRNGKey(14))
     start, goals = np.asarray(params["start"]), np.asarray(params["goals"])
     assert np.all(np.abs(start) <= 2.0) and np.all(np.abs(goals) <= 8.0)
     node = np.asarray(env.node_observation(params["start"], params))
@@ -214,9 +191,9 @@ def test_unlabeled_goals_observation_order_and_coverage_loss():
     np.testing.assert_allclose(moved, 0.2 * direction / np.linalg.norm(direction, axis=1, keepdims=True), atol=1e-4)
 
 
-@pytest.mark.parametrize("name", ["random-cross", "unlabeled-goals"])
-def test_jit_vmap_grad_through_a_rollout(name):
-    env = make(name)
+def test_jit_vmap_grad_through_a_rollout():
+    # (the teacher's tests differentiate through formation episodes)
+    env = make("unlabeled-goals")
 
     def episode(actions, key):
         params = env.sample_params(key)

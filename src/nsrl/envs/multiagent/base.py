@@ -14,8 +14,9 @@ Conventions
   setting of a task.
 * ``params = env.sample_params(key, setting)`` draws everything random about an episode
   (which groups are present, starting positions, goals). ``setting`` is ``None`` for the
-  training distribution, a setting name from ``env.setting_names`` (the original test
-  settings), or an array from :meth:`MultiAgentEnv.setting_array`.
+  training distribution, a setting name (each task's docstring gives the format;
+  ``env.test_settings`` are the original test settings), or an array from
+  :meth:`MultiAgentEnv.setting_array`.
 * ``state = env.init(params)`` is the ``(max_agents, 2)`` array of positions.
 * ``obs = env.observe(key, state, params)``: ``obs.node[i]`` is what agent ``i`` knows of
   itself, ``obs.edge[i, j]`` is its (noisy) observation of agent ``j``. Relative vectors
@@ -34,8 +35,8 @@ Conventions
 from __future__ import annotations
 
 import abc
-from collections.abc import Sequence
-from dataclasses import dataclass
+import functools
+from dataclasses import dataclass, replace
 from typing import NamedTuple
 
 import jax
@@ -85,8 +86,7 @@ class MultiAgentEnv(abc.ABC):
     max_speed: float = MAX_SPEED
     #: standard deviation of the noise on relative observations
     noise_std: float = 0.0
-    #: named settings accepted by ``sample_params``; the original test settings
-    setting_names: tuple[str, ...] = ()
+    #: the original test settings (``None``: the training distribution)
     test_settings: tuple[str | None, ...] = (None,)
     #: test episodes per test setting
     test_episodes: int = 20
@@ -104,9 +104,7 @@ class MultiAgentEnv(abc.ABC):
         #: probability that one directed communication link is broken at one step
         self.link_failure = float(link_failure)
         if degree_bound is not None:
-            defaults = self.comm_defaults
-            self.comm_defaults = CommDefaults(defaults.rounds, degree_bound, defaults.bptt,
-                                              defaults.episodes, defaults.dist_episodes)
+            self.comm_defaults = replace(self.comm_defaults, degree_bound=degree_bound)
 
     def __repr__(self) -> str:
         return f"<{type(self).__name__} {self.name!r}>"
@@ -178,11 +176,6 @@ class MultiAgentEnv(abc.ABC):
         """Per-step loss ``L_t`` (negative reward of thesis eq. 7.1)."""
         return sum(self.loss_components(state, action, next_state, params).values())
 
-    # -- helpers for users -------------------------------------------------------------
-    def num_agents(self, params: Params) -> Array:
-        """Number of real agents in an episode."""
-        return jnp.sum(params["agent_mask"])
-
     def check_setting(self, setting: str | None) -> None:
         """Raise :class:`EnvError` unless ``setting`` is ``None`` or a known setting name."""
         if setting is not None:
@@ -213,14 +206,16 @@ def pairwise_distances(positions: Array) -> Array:
     return safe_norm(positions[:, None, :] - positions[None, :, :])
 
 
-def box_formation(key: Array, count: int, center: Array, half_width: float,
-                  min_spacing: float, tries: int = 100) -> Array:
+@functools.partial(jax.jit, static_argnames=("count", "tries"))
+def box_formation(key: Array, count: int, center: Array, half_width: float | Array,
+                  min_spacing: float | Array, tries: int = 100) -> Array:
     """``count`` points uniform in a square, at least ``min_spacing`` apart (reference §2.1).
 
     Points are placed one after another by rejection sampling: each point takes the first
     of ``tries`` uniform candidates that keeps the spacing to the points already placed,
     and the last candidate when none does (the original gave up checking after 100 tries
-    per point as well).
+    per point as well). Jitted on its own so that sampling outside ``jit`` compiles the
+    placement loop once.
     """
     center = jnp.asarray(center, jnp.float32)
     limit = min_spacing * min_spacing
@@ -238,10 +233,3 @@ def box_formation(key: Array, count: int, center: Array, half_width: float,
     start = (jnp.zeros((count, 2), jnp.float32), jnp.zeros((), jnp.int32))
     (points, _), _ = jax.lax.scan(place, start, jax.random.split(key, count))
     return points
-
-
-def parse_choice(text: str, allowed: Sequence[str], what: str) -> str:
-    """Validate one character of a setting code."""
-    if text not in allowed:
-        raise EnvError(f"{what}: {text!r} is not one of {', '.join(allowed)}")
-    return text

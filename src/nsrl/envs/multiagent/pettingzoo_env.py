@@ -16,6 +16,8 @@ the default is the training distribution.
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
 from typing import Any
 
 import jax
@@ -25,7 +27,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from nsrl.envs.base import Array, Params
-from nsrl.envs.multiagent.base import MultiAgentEnv
+from nsrl.envs.multiagent.base import MultiAgentEnv, Observation
 from nsrl.envs.multiagent.registry import make
 
 
@@ -39,6 +41,7 @@ class ParallelAdapter(ParallelEnv):
         self.env = env
         self.setting = setting
         self.possible_agents = [f"agent_{i}" for i in range(env.max_agents)]
+        self._slot = {agent: i for i, agent in enumerate(self.possible_agents)}
         self.agents: list[str] = []
         self.render_mode = None
         n = env.max_agents
@@ -58,27 +61,13 @@ class ParallelAdapter(ParallelEnv):
         self._state: Array | None = None
         self._params: Params | None = None
         self._t = 0
-        self._reset_fn = jax.jit(self._reset_arrays, static_argnames="setting")
-        self._step_fn = jax.jit(self._step_arrays)
+        self._reset_fn, self._step_fn = _compiled(env)
 
     def observation_space(self, agent: str) -> spaces.Space:
         return self._observation_spaces[agent]
 
     def action_space(self, agent: str) -> spaces.Space:
         return self._action_spaces[agent]
-
-    # -- pure parts, jitted once --------------------------------------------------------
-    def _reset_arrays(self, key: Array, setting: str | None) -> tuple[Array, Params, Any]:
-        k_params, k_obs = jax.random.split(key)
-        params = self.env.sample_params(k_params, setting)
-        state = self.env.init(params)
-        return state, params, self.env.observe(k_obs, state, params)
-
-    def _step_arrays(self, key: Array, state: Array, action: Array,
-                     params: Params) -> tuple[Array, Array, Any]:
-        next_state = self.env.step(state, action, params)
-        loss = self.env.loss(state, action, next_state, params)
-        return next_state, loss, self.env.observe(key, next_state, params)
 
     # -- PettingZoo API -------------------------------------------------------------------
     def reset(self, seed: int | None = None,
@@ -101,7 +90,7 @@ class ParallelAdapter(ParallelEnv):
             raise RuntimeError("call reset() before step()")
         action = np.zeros((self.env.max_agents, self.env.action_dim), np.float32)
         for agent, value in actions.items():
-            action[self.possible_agents.index(agent)] = np.asarray(value, np.float32)
+            action[self._slot[agent]] = np.asarray(value, np.float32)
         self._key, key = jax.random.split(self._key)
         self._state, loss, obs = self._step_fn(key, self._state, jnp.asarray(action), self._params)
         self._t += 1
@@ -117,13 +106,30 @@ class ParallelAdapter(ParallelEnv):
             self.agents = []
         return observations, rewards, terminations, truncations, infos
 
-    def _observations(self, obs: Any) -> dict[str, dict[str, np.ndarray]]:
+    def _observations(self, obs: Observation) -> dict[str, dict[str, np.ndarray]]:
         node = np.asarray(obs.node, np.float32)
         relative = np.asarray(obs.edge, np.float32)
         present = np.asarray(self._params["agent_mask"], np.int8)
-        index = {a: i for i, a in enumerate(self.possible_agents)}
-        return {a: {"node": node[index[a]], "relative": relative[index[a]], "present": present}
+        return {a: {"node": node[self._slot[a]], "relative": relative[self._slot[a]], "present": present}
                 for a in self.agents}
+
+
+@functools.lru_cache(maxsize=None)
+def _compiled(env: MultiAgentEnv) -> tuple[Callable[..., Any], Callable[..., Any]]:
+    """Jitted reset and step of one environment, shared by all its adapters."""
+
+    def reset(key: Array, setting: str | None) -> tuple[Array, Params, Observation]:
+        k_params, k_obs = jax.random.split(key)
+        params = env.sample_params(k_params, setting)
+        state = env.init(params)
+        return state, params, env.observe(k_obs, state, params)
+
+    def step(key: Array, state: Array, action: Array, params: Params) -> tuple[Array, Array, Observation]:
+        next_state = env.step(state, action, params)
+        loss = env.loss(state, action, next_state, params)
+        return next_state, loss, env.observe(key, next_state, params)
+
+    return jax.jit(reset, static_argnames="setting"), jax.jit(step)
 
 
 def parallel_env(name: str, setting: str | None = None) -> ParallelAdapter:

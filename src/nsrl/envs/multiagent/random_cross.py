@@ -40,7 +40,6 @@ class RandomCross(FormationEnv):
 
     name = "random-cross"
     max_agents = NUM_GROUPS * AGENTS_PER_GROUP
-    setting_names = TEST_SETTINGS
     test_settings = TEST_SETTINGS
     test_episodes = 20
     comm_defaults = CommDefaults(rounds=1, degree_bound=5, bptt="episode", dist_episodes=5000)

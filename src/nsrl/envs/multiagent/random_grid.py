@@ -37,18 +37,11 @@ GOAL_CHOICES: tuple[dict[str, tuple[float, float]], ...] = (
 )
 
 
-def all_settings() -> tuple[str, ...]:
-    """Every valid setting: 3 × 2 × 3 letter codes less the two with both sides to the centre."""
-    return tuple(a + b + c for a in GOAL_CHOICES[0] for b in GOAL_CHOICES[1] for c in GOAL_CHOICES[2]
-                 if not (a == "r" and c == "l"))
-
-
 class RandomGrid(FormationEnv):
     """Three groups of 10 agents moving between cells of a 3 × 3 grid."""
 
     name = "random-grid"
     max_agents = NUM_GROUPS * AGENTS_PER_GROUP
-    setting_names = all_settings()
     test_settings = TEST_SETTINGS
     test_episodes = 20
     comm_defaults = CommDefaults(rounds=1, degree_bound=2, bptt="episode", dist_episodes=5000)

@@ -41,7 +41,6 @@ class UnlabeledGoals(MultiAgentEnv):
     action_dim = NUM_AGENTS
     horizon = 100
     noise_std = 0.0
-    setting_names = ()
     test_settings = (None,)
     test_episodes = 100
     report_offset = float(NUM_AGENTS)

@@ -8,11 +8,12 @@ plus one entry in ``_MODELS``.
 from __future__ import annotations
 
 import importlib
+from collections.abc import Callable
 
 from nsrl.errors import UserInputError
 from nsrl.verify.models.base import VerificationModel
 
-_MODELS: dict[str, str] = {
+_MODELS: dict[str, "str | Callable[[], VerificationModel]"] = {
     "car": "nsrl.verify.models.car:CarModel",
     "pendulum": "nsrl.verify.models.pendulum:PendulumModel",
     "mountain_car": "nsrl.verify.models.mountain_car:MountainCarModel",
@@ -29,8 +30,12 @@ def model_names() -> list[str]:
     return sorted(_MODELS)
 
 
-def register_model(env_name: str, target: str) -> None:
-    """Register ``"module:Class"`` as the verification model of ``env_name``."""
+def register_model(env_name: str, target: "str | Callable[[], VerificationModel]") -> None:
+    """Register a ``"module:Class"`` path or a factory as the verification model of ``env_name``.
+
+    Worker processes of a parallel run import models by path, so a factory registered at
+    run time is only seen by ``jobs=1`` runs.
+    """
     _MODELS[env_name] = target
     _CACHE.pop(env_name, None)
 
@@ -43,8 +48,12 @@ def model_for(env_name: str) -> VerificationModel:
         raise NoVerificationModel(
             f"no verification model for env {env_name!r}; verifiable: {', '.join(model_names())}"
         )
-    module, cls = _MODELS[env_name].split(":")
-    model = getattr(importlib.import_module(module), cls)()
+    target = _MODELS[env_name]
+    if callable(target):
+        model = target()
+    else:
+        module, cls = target.split(":")
+        model = getattr(importlib.import_module(module), cls)()
     _CACHE[env_name] = model
     return model
 

@@ -1,0 +1,76 @@
+"""``nsrl verify``: report, JSON, plot; bad input gives one line on stderr and exit status 2."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from nsrl.cli import main
+from nsrl.programs.statemachine import StateMachine
+from nsrl.verify import Box, Perturbation, VerifyConfig, VerifyInputError, verify
+
+CAR = "examples/policies/car_authors.json"
+PENDULUM = "examples/policies/pendulum_authors.json"
+SMALL = ["--box", "x0=0.999:1.001", "--box", "theta0=1.5703:1.5713", "--param", "d=11.6:11.602"]
+
+
+def test_cli_refutes_and_writes_json_and_plot(tmp_path, capsys):
+    out_json, out_png = tmp_path / "r.json", tmp_path / "cex.png"
+    rc = main(["verify", CAR, "--env", "car", "--split", "test", "--delta", "0.24", "--max-switches", "7",
+               "--time-limit", "60", "--collision-only", "--json", str(out_json), "--plot", str(out_png),
+               "--quiet", "--counterexamples", "1"] + SMALL)
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "answer UNSAFE" in text and "refuted 100.0%" in text
+    report = json.loads(out_json.read_text())
+    assert report["format"] == "nsrl.verification/1" and report["answer"] == "unsafe"
+    assert report["fractions"]["refuted"] == pytest.approx(1.0)
+    cex = report["counterexamples"][0]
+    assert cex["replays"] and cex["replay"]["jax"]["violated"] and cex["replay"]["python"]["violated"]
+    assert all(b["verdict"] == "unsafe" and "adversary" in b for b in report["boxes"])
+    assert out_png.stat().st_size > 10_000
+
+
+def test_cli_proves_a_small_box_and_plots_verdicts(tmp_path, capsys):
+    out_png = tmp_path / "boxes.png"
+    rc = main(["verify", CAR, "--delta", "0", "--max-switches", "4", "--time-limit", "60", "--quiet",
+               "--plot", str(out_png)] + SMALL)
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "answer SAFE-TO-BOUND" in text and "proven 100.0%" in text
+    assert out_png.stat().st_size > 5_000
+
+
+@pytest.mark.parametrize("args, message", [
+    (["verify", CAR, "--env", "pendulum"], "is for env 'car'"),
+    (["verify", CAR, "--delta", "-0.1"], "delta must be ≥ 0"),
+    (["verify", CAR, "--box", "x0=1.0:0.9"], "empty range"),
+    (["verify", CAR, "--box", "y0=1:2"], "unknown dimension 'y0'"),
+    (["verify", CAR, "--param", "d=12:11"], "impossible range"),
+    (["verify", CAR, "--max-switches", "0"], "max_switches must be a positive integer"),
+    (["verify", CAR, "--time-limit", "0"], "time limit must be a positive number"),
+    (["verify", CAR, "--jobs", "0"], "jobs must be a positive integer"),
+    (["verify", CAR, "--disturbance", "nan"], "disturbance must be a finite number"),
+    (["verify", PENDULUM, "--env", "car"], "is for env 'pendulum'"),
+    (["verify", CAR, "--json", "/nonexistent-dir/r.json"], "does not exist"),
+])
+def test_bad_input_is_one_line_and_exit_status_2(args, message, capsys):
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and message in err and err.startswith("nsrl verify: error:")
+
+
+def test_api_rejects_bad_input_with_user_input_errors():
+    from nsrl.envs import make
+
+    machine = StateMachine.load(CAR)
+    env = make("car")
+    with pytest.raises(VerifyInputError, match="empty"):
+        verify(machine, env, init_box=Box(("d", "x0", "theta0"), (12.0, 1.0, 1.5), (11.0, 1.0, 1.6)))
+    with pytest.raises(VerifyInputError, match="dimensions"):
+        verify(machine, env, init_box=Box(("d",), (11.0,), (12.0,)))
+    with pytest.raises(VerifyInputError, match="is for env"):
+        verify(machine, make("pendulum"))
+    with pytest.raises(VerifyInputError):
+        VerifyConfig(perturbation=Perturbation(delta=-1.0))
