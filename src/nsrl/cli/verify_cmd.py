@@ -152,6 +152,16 @@ def _counterexample_figure(env, machine, report, config):
     delta = config.perturbation.delta
     title = (f"counterexample, δ = {delta:g}: {cex.kind} by {cex.amount:.3g} "
              f"at t = {(cex.step + 1) * env.dt:.2f} s")
+    if env.name == "car":
+        from matplotlib.patches import Polygon
+
+        from nsrl.viz.car import footprints, plot_car_scene
+
+        # Footprints about every tenth of the way, and the violating state outlined in red.
+        fig = plot_car_scene(rollout, cex.params, every=max(1, rollout.steps // 10), title=title)
+        corners = footprints(rollout.states[-1:])[0]
+        fig.axes[0].add_patch(Polygon(corners, closed=True, fill=False, edgecolor="red", linewidth=2.0, zorder=3))
+        return fig
     return plot_scene(env, rollout, cex.params, title=title)
 
 
