@@ -32,15 +32,19 @@ def parse_param(text: str) -> tuple[str, float | tuple[float, float]]:
     return name.strip(), number
 
 
-def split_from_args(split: str, params: list[str] | None) -> Any:
-    """The split name, or a user range built from ``--param`` overrides of the training range."""
+def split_from_args(split: str, params: list[str] | None, env: Env | None = None) -> Any:
+    """The split name, or the ranges given by ``--param`` overrides.
+
+    With ``env``, the overrides replace just the parameters they name in ``split``'s ranges;
+    without it, they override the training ranges.
+    """
     if not params:
         return split
     ranges: dict[str, Any] = {}
     for p in params:
         name, value = parse_param(p)
         ranges[name] = value
-    return ranges
+    return env.resolve_split(split, ranges) if env is not None else ranges
 
 
 def load_policy(path: str) -> StateMachine:
@@ -59,4 +63,4 @@ def add_env_args(parser: argparse.ArgumentParser, split_default: str = "test") -
     parser.add_argument("--env", help="environment name (default: the one the policy names)")
     parser.add_argument("--split", default=split_default, help="train, test (default: %(default)s)")
     parser.add_argument("--param", action="append", metavar="NAME=VALUE|NAME=LOW:HIGH",
-                        help="fix or re-range an episode parameter (repeatable); overrides --split")
+                        help="fix or re-range an episode parameter (repeatable); the others keep their --split range")

@@ -26,6 +26,6 @@ def run(args: argparse.Namespace) -> int:
     check_compatible(env, machine)
     if args.rollouts <= 0:
         raise UserInputError(f"--rollouts must be positive, got {args.rollouts}")
-    summary = evaluate(env, machine, split_from_args(args.split, args.param), args.rollouts, args.seed)
+    summary = evaluate(env, machine, split_from_args(args.split, args.param, env), args.rollouts, args.seed)
     print(json.dumps(summary.to_dict(), indent=2) if args.json else summary.to_text())
     return 0

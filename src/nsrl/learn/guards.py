@@ -73,11 +73,12 @@ class EdgeFit:
 
 
 def _timing_cost(values: np.ndarray, valid: np.ndarray, steps: np.ndarray, pos_w: np.ndarray,
-                 neg_w: np.ndarray, extension: int) -> np.ndarray:
+                 neg_w: np.ndarray, extension: int, late_cost: float = 1.0) -> np.ndarray:
     """Cost of candidate guards with values (C, N, L) on the segment windows (eq. 5.13).
 
     A positive example pays the number of steps by which the guard fires before or after the
-    segment's last state (``extension + 1`` if it never fires); a negative example pays the
+    segment's last state (``extension + 1`` if it never fires), each late step priced
+    ``late_cost``; a negative example pays the
     steps by which it fires early, and 1 if it fires exactly at the end. A positive also pays
     the guard's absolute value at its switching state, which centres thresholds there.
     """
@@ -88,7 +89,9 @@ def _timing_cost(values: np.ndarray, valid: np.ndarray, steps: np.ndarray, pos_w
     early = any_fire & (first < last)
     on_time = any_fire & (first == last)
     offset = np.abs(first - last)
-    pos_cost = np.where(any_fire & ~on_time, offset, 0) + np.where(~any_fire, extension + 1, 0)
+    late = any_fire & (first > last)
+    pos_cost = (np.where(early, offset, 0) + late_cost * np.where(late, offset, 0)
+                + late_cost * np.where(~any_fire, extension + 1, 0))
     neg_cost = np.where(early, offset, 0) + on_time.astype(float)
     at_switch = np.take_along_axis(values, last[..., None].repeat(values.shape[0], 0), axis=-1)[..., 0]
     return pos_cost @ pos_w + neg_cost @ neg_w + np.abs(np.where(np.isfinite(at_switch), at_switch, 0.0)) @ pos_w
@@ -105,7 +108,7 @@ def _candidates(x_switch: np.ndarray, x_before: np.ndarray) -> np.ndarray:
 
 
 def fit_transition(window: np.ndarray, valid: np.ndarray, steps: np.ndarray, pos_w: np.ndarray,
-                   neg_w: np.ndarray, max_atoms: int, extension: int) -> EdgeFit:
+                   neg_w: np.ndarray, max_atoms: int, extension: int, late_cost: float = 1.0) -> EdgeFit:
     """Algorithm 1 for one transition. ``window`` (N, L, F), weights (N,)."""
     keep = (pos_w > 1e-6) | (neg_w > 1e-6)
     window, valid, steps, pos_w, neg_w = window[keep], valid[keep], steps[keep], pos_w[keep], neg_w[keep]
@@ -145,7 +148,7 @@ def fit_transition(window: np.ndarray, valid: np.ndarray, steps: np.ndarray, pos
                 for op in ("<=", ">="):
                     atom_vals = thresholds[:, None, None] - xf if op == "<=" else xf - thresholds[:, None, None]
                     vals = np.where(valid[None], np.maximum(a_val[None], np.minimum(b_val[None], atom_vals)), -np.inf)
-                    costs = _timing_cost(vals, valid, steps, pos_w, neg_w, extension)
+                    costs = _timing_cost(vals, valid, steps, pos_w, neg_w, extension, late_cost)
                     c = int(np.argmin(costs))
                     if costs[c] < best[0]:
                         best = (float(costs[c]), build(Atom(f, op, float(thresholds[c]))))

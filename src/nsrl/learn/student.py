@@ -30,6 +30,7 @@ class StudentConfig:
     min_edge_mass: float = 0.25  #: positive evidence needed to create a transition
     end_edges: bool = True  #: fit mode → end guards (finite systems only)
     extension: int = 100  #: steps a segment is extended to price guards that fire late
+    late_cost: float = 1.0  #: price of a step by which a guard fires after the teacher's switch
 
 
 @dataclass
@@ -68,7 +69,7 @@ def fit_student(env: Env, data: SegmentData, config: StudentConfig, rng: np.rand
             if pos.sum() < config.min_edge_mass:
                 continue
             fits[(i, j)] = fit_transition(data.window, data.window_valid, data.steps, pos, neg,
-                                          config.guard_atoms, config.extension)
+                                          config.guard_atoms, config.extension, config.late_cost)
 
     # Start edges, from each teacher's first segment (the start pseudo-mode takes the argmax).
     firsts = data.first_index >= 0
