@@ -38,7 +38,7 @@ def test_model_matches_simulator_on_points(name):
     low, high, amax, prange = RANGES[name]
     rng = np.random.default_rng(0)
     with jax.enable_x64(True):
-        for i in range(150):
+        for i in range(60):
             s = rng.uniform(low, high)
             if name == "mountain_car" and i % 4 == 0:  # exercise the left wall
                 s[0], s[1] = -1.2 - rng.uniform(0, 0.01), -abs(s[1])

@@ -54,6 +54,7 @@ def test_cli_proves_a_small_box_and_plots_verdicts(tmp_path, capsys):
     (["verify", CAR, "--disturbance", "nan"], "disturbance must be a finite number"),
     (["verify", PENDULUM, "--env", "car"], "is for env 'pendulum'"),
     (["verify", CAR, "--json", "/nonexistent-dir/r.json"], "does not exist"),
+    (["verify", PENDULUM, "--set-threshold", "m0:m1=0.1"], "not a single threshold atom"),
 ])
 def test_bad_input_is_one_line_and_exit_status_2(args, message, capsys):
     assert main(args) == 2
@@ -74,3 +75,39 @@ def test_api_rejects_bad_input_with_user_input_errors():
         verify(machine, make("pendulum"))
     with pytest.raises(VerifyInputError):
         VerifyConfig(perturbation=Perturbation(delta=-1.0))
+
+
+def test_set_threshold_edits_single_atom_guards():
+    from nsrl.cli.verify_cmd import edit_thresholds
+
+    machine = StateMachine.load(CAR)
+    edited = edit_thresholds(machine, ["m0:m2=0.5", "m2:m0=0.5"])
+    assert edited.guard("m0", "m2").threshold == 0.5 and edited.guard("m2", "m0").threshold == 0.5
+    assert edited.guard("m0", "m2").op == machine.guard("m0", "m2").op
+    # Tie order (targets by index, end last) is unchanged by the edit.
+    assert [t.target for t in edited.outgoing("m0")] == [t.target for t in machine.outgoing("m0")]
+    others = [(t.source, t.target, t.guard) for t in machine.transitions if (t.source, t.target) not in
+              (("m0", "m2"), ("m2", "m0"))]
+    assert all(edited.guard(s, t) == g for s, t, g in others)
+
+
+def test_cli_records_the_edited_machine(tmp_path, capsys):
+    out_json = tmp_path / "r.json"
+    rc = main(["verify", CAR, "--delta", "0", "--max-switches", "2", "--time-limit", "30", "--quiet",
+               "--counterexamples", "0", "--set-threshold", "m0:m2=0.5", "--json", str(out_json)] + SMALL)
+    assert rc == 0 and "edited: m0:m2=0.5" in capsys.readouterr().out
+    report = json.loads(out_json.read_text())
+    edge = [t for t in report["settings"]["machine"]["transitions"] if (t["from"], t["to"]) == ("m0", "m2")]
+    assert edge[0]["guard"]["threshold"] == 0.5
+
+
+@pytest.mark.parametrize("edit, message", [
+    ("m0:m1", "expected FROM:TO=VALUE"),
+    ("m0=0.5", "expected FROM:TO=VALUE"),
+    ("m0:m2=abc", "expected FROM:TO=VALUE"),
+    ("m0:m9=0.5", "no edge m0 → m9"),
+])
+def test_bad_threshold_edits_are_one_line_errors(edit, message, capsys):
+    assert main(["verify", CAR, "--set-threshold", edit]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and message in err

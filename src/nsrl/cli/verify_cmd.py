@@ -37,6 +37,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-steps", type=int, default=None, help="bound on control steps (default: the env's cap)")
     p.add_argument("--collision-only", action="store_true",
                    help="check only the safety constraint (stopping short of the goal is not a violation)")
+    p.add_argument("--set-threshold", action="append", metavar="FROM:TO=VALUE",
+                   help="verify an edited machine: set the threshold of the single-atom guard on edge "
+                        "FROM → TO (e.g. m0:m2=0.5; thesis §6.4.3; repeatable)")
     p.add_argument("--box", action="append", metavar="NAME=LOW:HIGH",
                    help="override one dimension of the initial box (e.g. theta0=1.55:1.59; repeatable)")
     p.add_argument("--time-limit", type=float, default=600.0, metavar="S",
@@ -68,11 +71,35 @@ def _parse_box(texts: list[str] | None) -> dict[str, tuple[float, float]]:
     return out
 
 
+def edit_thresholds(machine, edits: list[str] | None):
+    """``machine`` with the thresholds of single-atom guards replaced, from ``FROM:TO=VALUE`` texts."""
+    from nsrl.programs.statemachine import Threshold
+
+    for text in edits or []:
+        edge, sep, value = text.partition("=")
+        source, colon, target = edge.partition(":")
+        try:
+            threshold = float(value) if sep and colon else math.nan
+        except ValueError:
+            threshold = math.nan
+        if not math.isfinite(threshold):
+            raise UserInputError(f"--set-threshold {text!r}: expected FROM:TO=VALUE with a finite number")
+        source, target = source.strip(), target.strip()
+        guard = machine.guard(source, target)
+        if guard is None:
+            raise UserInputError(f"--set-threshold {text!r}: the policy has no edge {source} → {target}")
+        if not isinstance(guard, Threshold):
+            raise UserInputError(f"--set-threshold {text!r}: the guard {source} → {target} is not a single "
+                                 "threshold atom")
+        machine = machine.replace_guard(source, target, Threshold(guard.feature, guard.op, threshold))
+    return machine
+
+
 def run(args: argparse.Namespace) -> int:
     from nsrl.verify import Box, Perturbation, VerifyConfig, default_box, model_for, verify
     from nsrl.verify.search import check_machine
 
-    machine = load_policy(args.policy)
+    machine = edit_thresholds(load_policy(args.policy), args.set_threshold)
     env = env_for(args.env, machine)
     check_machine(env, machine)
     perturbation = Perturbation(delta=args.delta, disturbance=args.disturbance, perturb_start=not args.exact_start)
@@ -95,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
         _check_writable(args.plot)
     if args.json:
         _check_writable(args.json)
-    report = verify(machine, env, init_box=box, config=config, policy_name=Path(args.policy).name,
+    report = verify(machine, env, init_box=box, config=config, policy_name=_policy_name(args),
                     progress=None if args.quiet else _Progress())
     print(report.to_text())
     if args.json:
@@ -103,6 +130,11 @@ def run(args: argparse.Namespace) -> int:
     if args.plot:
         _plot(args.plot, env, machine, report, config)
     return 0
+
+
+def _policy_name(args: argparse.Namespace) -> str:
+    name = Path(args.policy).name
+    return f"{name} (edited: {', '.join(args.set_threshold)})" if args.set_threshold else name
 
 
 def _check_writable(path: str) -> None:

@@ -67,6 +67,8 @@ class Limits:
     #: branches merge when their hull is at most this much wider than either (state units)
     merge_tolerance: float = 0.003
     shave_iterations: int = 5
+    #: pieces a may-analysis may bisect a box into to prove one step safe (1: no subdivision)
+    safety_pieces: int = 32
     #: a box wider than this in any state component (model units) is hopeless: give up early
     max_width: float = 50.0
 
@@ -265,7 +267,7 @@ class Propagator:
                                 if rest is None:
                                     continue
                                 next_box = rest
-                        elif not bool(worst <= 0):
+                        elif not bool(worst <= 0) and not self._safe_by_subdivision(box, sym.mode, mode):
                             return fail(f"possible safety violation at step {t + 1} in mode "
                                         f"{tables.mode_name(mode)}", t, box)
                     if any(not (h - l <= limits.max_width) for l, h in next_box[: self.n_state]):
@@ -307,6 +309,45 @@ class Propagator:
         if must:
             return ReachResult(REFUTED, reason="every branch violates", max_branches=max_branches)
         return ReachResult(PROVED, complete=all_goal, max_branches=max_branches)
+
+    def _safe_by_subdivision(self, box: Bounds2, source: int, mode: int) -> bool:
+        """Whether one step of ``mode`` from every point of ``box`` is certainly safe, proved
+        by bisecting ``box`` (widest scaled dimension first) up to ``limits.safety_pieces``
+        pieces.
+
+        Interval evaluation loses the correlation between coordinates (a heading interval
+        moves every corner of the car at once), so a box whose image straddles the safety
+        boundary is often safe piece by piece. The pieces cover the box, so this is a proof;
+        the symbolic state itself is not split (the next step starts from the whole box).
+        """
+        scales = list(self._scales) + [1.0] * (len(box) - self.n_state)
+        stack, pieces = [box], 0
+        while stack:
+            piece = stack.pop()
+            pieces += 1
+            if pieces > self.limits.safety_pieces:
+                return False
+            state, params = self._split(piece)
+            weights = self.tables.weights[mode]
+            action = (self._actions[mode] if not weights
+                      else self.tables.action(ARB, mode, self._observed(state, params, source, None)))
+            nxt = self.model.step(ARB, state, action, params, self.bounds.dt)
+            if self._dist_ball is not None:
+                nxt = [v + self._dist_ball for v in nxt]
+            worst = self.model.worst_margin(ARB, nxt, params)
+            if bool(worst <= 0):
+                continue
+            if bool(worst > 0):
+                return False  # every point of this piece collides: no proof
+            widths = [(h - l) / sc for (l, h), sc in zip(piece, scales)]
+            axis = max(range(len(piece)), key=lambda i: widths[i])
+            if not widths[axis] > 0:
+                return False
+            lo, hi = piece[axis]
+            mid = 0.5 * (lo + hi)
+            stack.append(piece[:axis] + [(lo, mid)] + piece[axis + 1:])
+            stack.append(piece[:axis] + [(mid, hi)] + piece[axis + 1:])
+        return True
 
     def _merge(self, children: list[_Sym], cap: int | None) -> list[_Sym]:
         """Merge branches in the same mode with the same number of entries when that is cheap.

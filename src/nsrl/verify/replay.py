@@ -148,7 +148,8 @@ def replay_jax(env: Env, machine: StateMachine, cex: Counterexample, bounds: Bou
     from nsrl.programs.executor import compile_machine
 
     if "scan" not in _JITTED:
-        _JITTED["scan"] = jax.jit(_replay_scan, static_argnames=("env", "steps_per_mode", "max_switches", "dt"))
+        # The caps are traced, not static: one compilation serves every bound.
+        _JITTED["scan"] = jax.jit(_replay_scan, static_argnames=("env", "dt"))
     from nsrl.programs.executor import guard_nodes
 
     needed = max((guard_nodes(t.guard) for t in machine.transitions), default=1)
@@ -165,7 +166,8 @@ def replay_jax(env: Env, machine: StateMachine, cex: Counterexample, bounds: Bou
     params = {name: jnp.asarray(value, jnp.float32) for name, value in cex.params.items()}
     state0 = jnp.asarray(cex.initial_state, jnp.float32)
     out = _JITTED["scan"](env, arrays, state0, params, jnp.asarray(noise), jnp.asarray(dist),
-                          steps_per_mode=bounds.steps_per_mode, max_switches=bounds.max_switches, dt=bounds.dt)
+                          steps_per_mode=jnp.asarray(bounds.steps_per_mode, jnp.int32),
+                          max_switches=jnp.asarray(bounds.max_switches, jnp.int32), dt=bounds.dt)
     states, modes, actions, safety, acting, stopping, stop_goal = (np.asarray(a)[:steps] for a in out)
     safety, stop_goal = safety.astype(float), stop_goal.astype(float)
     kind, step, amount = NONE, -1, 0.0

@@ -464,6 +464,7 @@ def verify(machine: StateMachine, env: Env, split: Any = "test", init_box: Box |
         "max_depth": config.max_depth,
         "seed": config.seed,
         "profile_dims": list(model.param_names),
+        "machine": machine.to_dict(),
     }
     return VerificationReport(env.name, policy_name, root, settings, verdicts, cexes, timings, stats)
 
