@@ -10,7 +10,7 @@ setup: $(VENV)/.installed
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e ".[dev,graphviz]"
+	$(BIN)/pip install -q -e ".[dev,baselines]" torch==2.13.0
 	touch $@
 
 demo: setup
