@@ -22,6 +22,7 @@ COMMAND_MODULES = [
     "nsrl.cli.show_cmd",
     "nsrl.cli.rollout_cmd",
     "nsrl.cli.verify_cmd",
+    "nsrl.cli.bench_cmd",
 ]
 
 

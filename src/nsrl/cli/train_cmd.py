@@ -38,6 +38,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
     p.add_argument("--max-iterations", type=int, default=None, help="teacher–student iterations (default 20)")
     p.add_argument("--teachers", type=int, default=None, help="training initial states per iteration (default 10)")
+    p.add_argument("--teacher-restarts", type=int, default=None,
+                   help="optimized plans per teacher, warm starts included (default 24; must exceed rho + 1)")
+    p.add_argument("--teacher-steps", type=int, default=None, help="Adam steps per teacher optimization (default 120)")
+    p.add_argument("--reference-samples", type=int, default=None,
+                   help="student rollouts sampled per teacher for its references (default 100)")
+    p.add_argument("--rho", type=int, default=None, help="reference traces kept per teacher (default 10)")
+    p.add_argument("--validation-rollouts", type=int, default=None,
+                   help="training episodes the student is validated on each iteration (default 100)")
     p.add_argument("--no-adapt", action="store_true",
                    help="ablation: the teacher is not pulled toward the student (plain imitation, thesis §5.3)")
     p.add_argument("--eval-rollouts", type=int, default=1000, help="rollouts per split in eval.json")
@@ -54,6 +62,21 @@ def config_from_args(args: argparse.Namespace) -> AdaptiveConfig:
         cfg = replace(cfg, num_teachers=args.teachers)
     if args.no_adapt:
         cfg = replace(cfg, adapt=False)
+    # Budget flags (small values make quick smoke runs).
+    sizes = {"reference_samples": args.reference_samples, "rho": args.rho,
+             "validation_rollouts": args.validation_rollouts}
+    teacher = {"restarts": args.teacher_restarts, "iterations": args.teacher_steps}
+    flags = {"--reference-samples": args.reference_samples, "--rho": args.rho,
+             "--validation-rollouts": args.validation_rollouts, "--teacher-restarts": args.teacher_restarts,
+             "--teacher-steps": args.teacher_steps}
+    for flag, value in flags.items():
+        if value is not None and value < 1:
+            raise UserInputError(f"{flag} must be positive, got {value}")
+    cfg = replace(cfg, **{k: v for k, v in sizes.items() if v is not None})
+    cfg = replace(cfg, teacher=replace(cfg.teacher, **{k: v for k, v in teacher.items() if v is not None}))
+    if cfg.teacher.restarts <= cfg.rho + 1:
+        raise UserInputError(f"--teacher-restarts ({cfg.teacher.restarts}) must exceed rho + 1 ({cfg.rho + 1}): "
+                             "rho student references and the previous teacher are warm starts among the restarts")
     return cfg
 
 

@@ -21,6 +21,8 @@ from nsrl.viz.timeseries import plot_timeseries
 # env name -> "module:function"; the function takes (rollout, params, title=...) -> Figure.
 SCENES: dict[str, str] = {
     "car": "nsrl.viz.car:plot_car_scene",
+    "quad": "nsrl.viz.quad:plot_quad_scene",
+    "quad_po": "nsrl.viz.quad:plot_quad_scene",
 }
 
 

@@ -1,0 +1,1 @@
+"""Benchmark drivers: learn, evaluate and tabulate across environments and methods."""

@@ -1,0 +1,184 @@
+"""``nsrl bench control``: learn the control benchmarks of thesis chapter 6 and tabulate them.
+
+For every requested (benchmark, method, seed) the method from :data:`nsrl.bench.methods.METHODS`
+learns a policy in ``OUT/<env>/<method>/seed<S>`` (or reuses the one already there) and is
+evaluated on the train and test splits over ``episodes`` rollouts. The results go to
+``OUT/results.json`` and ``OUT/results.md`` (rewritten after every run, so a long table can
+be watched and an interrupted one resumed), with the authors' synthesis times of reference
+§5.1 beside ours, and, for Acrobot and Mountain car, the goal error G and time to goal T_G
+of thesis Figure 6-5. State-machine policies also get their plots: the rollout on one train
+and one test setting (trajectory, thesis Figs. 6-2, 6-6, 6-7, 6-12 to 6-15) and the action
+against time.
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import platform
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import jax
+
+import nsrl.bench.adaptive_method  # noqa: F401  (registers the "adaptive" method)
+from nsrl.bench.methods import METHODS, MethodOutcome
+from nsrl.envs import Env, make
+from nsrl.errors import UserInputError
+
+#: The eight benchmarks, in the thesis' order (§6.1).
+BENCHMARKS = ("car", "quad", "quad_po", "pendulum", "cartpole", "acrobot", "mountain_car", "swimmer")
+#: The authors' synthesis times in seconds (reference §5.1, 10 parallel threads).
+AUTHORS_SECONDS = {"car": 336, "quad_po": 1161, "pendulum": 91, "cartpole": 1119, "mountain_car": 58,
+                   "acrobot": 513, "quad": 7993, "swimmer": 3133}
+#: Benchmarks whose goal error G and time to goal T_G are tabulated (thesis Fig. 6-5).
+GOAL_BENCHMARKS = ("acrobot", "mountain_car")
+#: One training and one test setting per benchmark for the plots ({} = a random draw).
+PLOT_SETTINGS: dict[str, tuple[dict[str, float], dict[str, float]]] = {
+    "car": ({"d": 13.0}, {"d": 11.2}),
+    "pendulum": ({"mass": 1.25}, {"mass": 4.0}),
+    "acrobot": ({"m1": 0.35, "m2": 0.35}, {"m1": 1.5, "m2": 1.5}),
+    "mountain_car": ({"power": 7.5e-4}, {"power": 3.5e-4}),
+}
+#: Longest plotted rollout (steps); the 300 s cartpole test is shown for its first 50 s.
+PLOT_MAX_STEPS = 5000
+
+
+def load_baselines() -> None:
+    """Import :mod:`nsrl.baselines` so that its methods register themselves, if installed."""
+    try:
+        import nsrl.baselines  # noqa: F401
+    except ImportError:
+        pass
+
+
+def parse_list(values: Sequence[str] | None) -> list[str]:
+    """``["a,b", "c"]`` → ``["a", "b", "c"]``."""
+    return [v for item in values or [] for v in item.split(",") if v]
+
+
+def check_request(envs: Sequence[str], methods: Sequence[str]) -> None:
+    """Raise :class:`UserInputError` for an unknown benchmark or method."""
+    load_baselines()
+    for name in methods:
+        if name not in METHODS:
+            raise UserInputError(f"unknown method {name!r}; known: {', '.join(sorted(METHODS))}")
+    for name in envs:
+        make(name)  # raises EnvError (a UserInputError) for an unknown env
+
+
+def run_control(envs: Sequence[str], seeds: Sequence[int], methods: Sequence[str], out: Path,
+                episodes: int = 1000, budget: str = "default", plots: bool = True,
+                log: Callable[[str], None] = print, command: str = "") -> list[MethodOutcome]:
+    """Learn, evaluate and tabulate every (env, method, seed); returns the outcomes."""
+    if episodes <= 0:
+        raise UserInputError(f"--episodes must be positive, got {episodes}")
+    check_request(envs, methods)
+    out.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    outcomes: list[MethodOutcome] = []
+    for env_name in envs:
+        for method in methods:
+            for seed in seeds:
+                run_dir = out / env_name / method / f"seed{seed}"
+                t0 = time.perf_counter()
+                outcome = METHODS[method](env_name, seed, run_dir, budget, episodes)
+                outcome.extra["bench_seconds"] = time.perf_counter() - t0
+                if plots and (run_dir / "policy.json").exists():
+                    outcome.extra["plots"] = [str(p.relative_to(out)) for p in
+                                              write_plots(make(env_name), run_dir / "policy.json", run_dir)]
+                outcomes.append(outcome)
+                log(_line(outcome))
+                write_results(out, outcomes, command, time.perf_counter() - started)
+    return outcomes
+
+
+def _line(o: MethodOutcome) -> str:
+    learn = o.extra.get("learn_seconds", o.wall_s)
+    return (f"{o.env} {o.method} seed {o.seed}: train {o.train_success:.3f}, test {o.test_success:.3f}, "
+            f"learned in {learn:.1f} s" + (" (cached)" if o.cached else ""))
+
+
+def write_plots(env: Env, policy_path: Path, out_dir: Path) -> list[Path]:
+    """Rollout (trajectory) and action-versus-time plots on one train and one test setting."""
+    from nsrl.evaluation import sample_episodes
+    from nsrl.programs.executor import compile_machine
+    from nsrl.programs.statemachine import StateMachine
+    from nsrl.rollout import record_rollout
+    from nsrl.viz.actions import plot_actions
+    from nsrl.viz.data import RolloutData
+    from nsrl.viz.figures import save_figure
+    from nsrl.viz.scene import plot_scene
+
+    machine = StateMachine.load(policy_path)
+    arrays = compile_machine(machine)
+    written = []
+    for i, (split, fixed) in enumerate(zip(("train", "test"), PLOT_SETTINGS.get(env.name, ({}, {})))):
+        params_b, inits = sample_episodes(env, jax.random.PRNGKey(100 + i), env.resolve_split(split, fixed), 1)
+        params = {k: v[0] for k, v in params_b.items()}
+        traj = record_rollout(env, arrays, params, inits[0], env.caps, min(env.caps.max_steps, PLOT_MAX_STEPS))
+        rollout = RolloutData.from_trajectory(traj, machine, env.dt)
+        scalars = {k: float(v) for k, v in params.items() if v.ndim == 0}
+        verdict = "success" if bool(traj.outcome.success) else "failure"
+        title = (f"{env.name} [{split}]: " + ", ".join(f"{k} = {v:.4g}" for k, v in scalars.items())
+                 + f" ({verdict})")
+        scene_params = {k: v for k, v in params.items()}
+        written.append(save_figure(plot_scene(env, rollout, scene_params, title=title),
+                                   out_dir / f"rollout_{split}.png"))
+        written.append(save_figure(plot_actions(rollout, env.action_names, title=title),
+                                   out_dir / f"actions_{split}.png"))
+    return written
+
+
+def _fmt(value: Any, digits: int = 3) -> str:
+    if value is None:
+        return "–"
+    if isinstance(value, float):
+        return "nan" if value != value else f"{value:.{digits}f}"
+    return str(value)
+
+
+def results_markdown(outcomes: Sequence[MethodOutcome], command: str, total_seconds: float) -> str:
+    """The Markdown results table (plus G / T_G for the goal benchmarks)."""
+    lines = [
+        "# Control benchmarks",
+        "",
+        f"Command: `{command}`" if command else "",
+        f"Date: {datetime.date.today().isoformat()}; machine: {platform.machine()}, "
+        f"Python {platform.python_version()}, JAX {jax.__version__} on {jax.default_backend().upper()}.",
+        f"Total wall time of this invocation: {total_seconds:.0f} s "
+        f"(learning {sum(o.extra.get('learn_seconds', o.wall_s) for o in outcomes):.0f} s, "
+        "counting cached runs at their original learning time).",
+        "",
+        "| benchmark | method | seed | train success | test success | learn s (wall) | learn CPU s | iterations "
+        "| authors' s (§5.1) | cached |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for o in outcomes:
+        lines.append(
+            f"| {o.env} | {o.method} | {o.seed} | {o.train_success:.3f} | {o.test_success:.3f} | "
+            f"{o.extra.get('learn_seconds', o.wall_s):.1f} | {_fmt(o.extra.get('learn_cpu_seconds'), 1)} | "
+            f"{_fmt(o.extra.get('iterations'))} | "
+            f"{AUTHORS_SECONDS.get(o.env, '–')} | {'yes' if o.cached else 'no'} |")
+    goal_rows = [o for o in outcomes if o.env in GOAL_BENCHMARKS and o.extra.get("test_goal")]
+    if goal_rows:
+        lines += ["", "Goal error G (mean final goal error) and time to goal T_G (mean seconds, over the "
+                  "rollouts that reached the goal) on the test split (thesis Fig. 6-5):", "",
+                  "| benchmark | method | seed | G | T_G (s) | reached |", "|---|---|---|---|---|---|"]
+        for o in goal_rows:
+            g = o.extra["test_goal"]
+            lines.append(f"| {o.env} | {o.method} | {o.seed} | {_fmt(g['G'], 4)} | {_fmt(g['T_G'], 1)} | "
+                         f"{_fmt(g['reached'])} |")
+    return "\n".join(line for line in lines if line is not None) + "\n"
+
+
+def write_results(out: Path, outcomes: Sequence[MethodOutcome], command: str, total_seconds: float) -> None:
+    """Write ``results.json`` and ``results.md`` into ``out``."""
+    meta = {"command": command, "date": datetime.date.today().isoformat(),
+            "machine": f"{platform.machine()}, Python {platform.python_version()}, JAX {jax.__version__}",
+            "total_seconds": total_seconds, "authors_seconds": AUTHORS_SECONDS}
+    (out / "results.json").write_text(json.dumps({"meta": meta, "results": [o.to_dict() for o in outcomes]},
+                                                 indent=2, default=float) + "\n")
+    (out / "results.md").write_text(results_markdown(outcomes, command, total_seconds))
