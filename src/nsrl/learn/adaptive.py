@@ -11,8 +11,10 @@ Each iteration:
 
 Stopping and restarts follow the authors' code (reference §2.5): stop when the validation
 cost (mean summed safety + final goal error) is below 0.01; after two iterations without
-improvement stop if the best cost is below 0.1, otherwise restart from scratch; also restart
-if the best cost is above 1 three iterations after the last restart. Teachers move to the
+improvement stop if the best cost is below 0.1 *and* the best student solves every
+validation episode (the authors stop on the cost alone; we found runs that stopped with a
+student failing 14% of training episodes), otherwise restart from scratch; also restart if
+the best cost is above 1 three iterations after the last restart. Teachers move to the
 worst validation episodes after each iteration. A checkpoint is written after every
 iteration; :meth:`AdaptiveTeaching.fit` with ``resume=True`` continues from it and ends with
 the same policy as an uninterrupted run.
@@ -39,7 +41,7 @@ from nsrl.learn.em import ModeGaussians
 from nsrl.learn.loopfree import Plan, plan_actions, plan_from_segments, replay_plan
 from nsrl.learn.references import sample_references
 from nsrl.learn.segments import SegmentData, collect_segments
-from nsrl.learn.student import Student, StudentConfig, fit_student, prune_unreachable
+from nsrl.learn.student import Student, StudentConfig, candidate_inits, fit_student, prune_unreachable
 from nsrl.learn.teacher import TeacherConfig, empty_references, optimize_teachers, random_plans
 from nsrl.programs.executor import compile_machine
 from nsrl.programs.statemachine import StateMachine
@@ -64,6 +66,11 @@ class AdaptiveConfig:
     validation_rollouts: int = 100
     adapt: bool = True  #: False: plain imitation of independently optimized teachers (§5.3)
     stop_cost: float = 0.01
+    #: EM restarts per iteration (see :func:`nsrl.learn.student.candidate_inits`); the student
+    #: with the lowest validation cost is kept. 1 = EM from the previous student's modes only.
+    #: On the car, 5 rescued one seed and broke two others (students that chatter between
+    #: a forward and a reverse mode every step validate well on training gaps), so it is off.
+    student_candidates: int = 1
     teacher: TeacherConfig = field(default_factory=TeacherConfig)
     student: StudentConfig = field(default_factory=StudentConfig)
 
@@ -172,6 +179,7 @@ class _Run:
         self.worst: np.ndarray | None = None  # validation episodes the teachers move to
         self.best_machine: StateMachine | None = None
         self.best_cost = np.inf
+        self.best_success = 0.0  # validation success of the best student
         self.best_iteration = -1
         self.history: list[IterationRecord] = []
         self.last_data: SegmentData | None = None
@@ -227,21 +235,29 @@ class _Run:
             np.asarray(plan_actions(result.plans), np.float64), np.asarray(replays.seg_steps),
             np.asarray(replays.seg_start), np.asarray(replays.features, np.float64),
             np.asarray(ext, np.float64), cost)
-        init_modes = self.student.modes if self.student is not None else None
-        self.student = fit_student(env, data, cfg.student, rng, init_modes)
+        previous = self.student.modes if self.student is not None else None
+        students = [fit_student(env, data, cfg.student, rng, init)
+                    for init in candidate_inits(data, cfg.num_modes, rng, previous, cfg.student_candidates)]
         self.last_data = data
         t2 = time.perf_counter()
 
-        outcome = evaluate_batch(env, compile_machine(self.student.machine), self.val_params, self.val_inits, env.caps)
-        val_costs = np.asarray(outcome.safety + outcome.goal, dtype=np.float64)
-        val_costs = np.where(np.isfinite(val_costs), val_costs, 1e6)
-        val_cost = float(val_costs.mean())
-        val_success = float(np.asarray(outcome.success).mean())
+        # Validate every candidate student; keep the best (ties: the earlier candidate).
+        val_cost = np.inf
+        for candidate in students:
+            outcome = evaluate_batch(env, compile_machine(candidate.machine), self.val_params, self.val_inits,
+                                     env.caps)
+            costs = np.asarray(outcome.safety + outcome.goal, dtype=np.float64)
+            costs = np.where(np.isfinite(costs), costs, 1e6)
+            if costs.mean() < val_cost:
+                val_cost, val_costs = float(costs.mean()), costs
+                val_success = float(np.asarray(outcome.success).mean())
+                self.student = candidate
         t3 = time.perf_counter()
 
         improved = val_cost < self.best_cost - 1e-9
         if improved:
             self.best_cost, self.best_machine, self.best_iteration = val_cost, self.student.machine, self.iteration
+            self.best_success = val_success
         self.worst = np.argsort(-val_costs, kind="stable")[:cfg.num_teachers]
         record = IterationRecord(
             iteration=self.iteration,
@@ -260,7 +276,7 @@ class _Run:
         stale = self.iteration - 1 - self.best_iteration >= 2
         if self.best_cost < cfg.stop_cost or self.iteration >= cfg.max_iterations:
             self.finished = True
-        elif stale and self.best_cost < 0.1:
+        elif stale and self.best_cost < 0.1 and self.best_success >= 1.0:
             self.finished = True
         elif (stale and self.since_restart >= 2) or (self.best_cost > 1.0 and self.since_restart >= 3):
             # Restart from scratch: new teachers, no student (reference §2.5).
@@ -280,7 +296,8 @@ class _Run:
         state: dict[str, Any] = {
             "version": CHECKPOINT_VERSION, "env": self.env.name, "seed": self.seed,
             "config": self.cfg.to_dict(), "iteration": self.iteration, "since_restart": self.since_restart,
-            "finished": self.finished, "best_cost": self.best_cost, "best_iteration": self.best_iteration,
+            "finished": self.finished, "best_cost": self.best_cost, "best_success": self.best_success,
+            "best_iteration": self.best_iteration,
             "best_machine": None if self.best_machine is None else self.best_machine.to_dict(),
             "history": [asdict(r) for r in self.history],
             "student": None,
@@ -317,6 +334,7 @@ class _Run:
             raise UserInputError(f"checkpoint {path} was written with another seed or configuration")
         self.iteration, self.since_restart = state["iteration"], state["since_restart"]
         self.best_cost, self.best_iteration = state["best_cost"], state["best_iteration"]
+        self.best_success = state.get("best_success", 0.0)
         stopped_by_limit = state["finished"] and state["iteration"] >= state["config"]["max_iterations"]
         self.finished = state["finished"] and not (stopped_by_limit and self.iteration < self.cfg.max_iterations)
         self.best_machine = None if state["best_machine"] is None else StateMachine.from_dict(state["best_machine"])

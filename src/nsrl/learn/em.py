@@ -28,17 +28,25 @@ class ModeGaussians:
     prior: np.ndarray  # (M,)
 
 
-def init_modes(actions: np.ndarray, weights: np.ndarray, num_modes: int, rng: np.random.Generator) -> ModeGaussians:
+def sign_patterns(actions: np.ndarray, weights: np.ndarray) -> list[tuple[int, ...]]:
+    """Action sign patterns of the segments, most frequent (by weight) first."""
+    counts: Counter = Counter()
+    for a, w in zip(actions, weights):
+        counts[tuple(int(v) for v in np.where(a >= 0, 1, -1))] += float(w)
+    return [p for p, _ in sorted(counts.items(), key=lambda kv: (-kv[1], kv[0]))]
+
+
+def init_modes(actions: np.ndarray, weights: np.ndarray, num_modes: int, rng: np.random.Generator,
+               patterns: list[tuple[int, ...]] | None = None) -> ModeGaussians:
     """Initial means from the most frequent action sign patterns (reference §2.2).
 
     Each pattern's mean is the weighted mean of the segments showing it; missing modes are
-    filled with the actions of randomly chosen segments.
+    filled with the actions of randomly chosen segments. ``patterns`` picks other patterns
+    than the ``num_modes`` most frequent ones (for EM restarts).
     """
-    signs = [tuple(np.where(a >= 0, 1, -1)) for a in actions]
-    counts: Counter = Counter()
-    for s, w in zip(signs, weights):
-        counts[s] += float(w)
-    patterns = [p for p, _ in sorted(counts.items(), key=lambda kv: (-kv[1], kv[0]))][:num_modes]
+    signs = [tuple(int(v) for v in np.where(a >= 0, 1, -1)) for a in actions]
+    if patterns is None:
+        patterns = sign_patterns(actions, weights)[:num_modes]
     means = []
     for p in patterns:
         member = np.array([s == p for s in signs])

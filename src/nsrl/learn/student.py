@@ -14,7 +14,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from nsrl.envs.base import Env
-from nsrl.learn.em import ModeGaussians, fit_modes
+from itertools import combinations
+
+from nsrl.learn.em import ModeGaussians, fit_modes, init_modes, sign_patterns
 from nsrl.learn.guards import EdgeFit, fit_start_transition, fit_transition
 from nsrl.learn.segments import SegmentData
 from nsrl.programs.statemachine import END, START, Mode, StateMachine, Transition
@@ -28,7 +30,11 @@ class StudentConfig:
     guard_atoms: int = 1  #: atoms per guard (the benchmarks' "Boolean tree depth")
     em_iterations: int = 3
     min_edge_mass: float = 0.25  #: positive evidence needed to create a transition
-    end_edges: bool = True  #: fit mode → end guards (finite systems only)
+    #: fit mode → end guards (finite systems only). Off by default: the executor already stops
+    #: at the goal, and a learned end guard only adds a way to stop early that the training
+    #: data cannot rule out (on the car, ``m2 → end if 5θ ≤ 8.11`` fired at the start of
+    #: tight test spots, where the first forward move is too short to turn the car).
+    end_edges: bool = False
     extension: int = 100  #: steps a segment is extended to price guards that fire late
     late_cost: float = 1.0  #: price of a step by which a guard fires after the teacher's switch
 
@@ -44,6 +50,26 @@ class Student:
     @property
     def action_std(self) -> np.ndarray:
         return np.sqrt(np.maximum(self.modes.var, 1e-4))
+
+
+def candidate_inits(data: SegmentData, num_modes: int, rng: np.random.Generator,
+                    previous: ModeGaussians | None, limit: int) -> list[ModeGaussians | None]:
+    """EM starting points to try: the previous student's modes, the ``num_modes`` most frequent
+    action sign patterns, then other choices of ``num_modes`` among the ``num_modes + 1`` most
+    frequent patterns. EM is local; when teachers mix more behaviours than there are modes,
+    which ones become modes decides whether the student works (``None`` = the default start).
+    """
+    limit = max(limit, 1)
+    inits: list[ModeGaussians | None] = [previous] if previous is not None else []
+    inits.append(None)
+    patterns = sign_patterns(data.actions, data.segment_weight)[:num_modes + 1]
+    if len(patterns) > num_modes:
+        for subset in combinations(patterns, num_modes):
+            if len(inits) >= limit:
+                break
+            if list(subset) != patterns[:num_modes]:
+                inits.append(init_modes(data.actions, data.segment_weight, num_modes, rng, list(subset)))
+    return inits[:limit]
 
 
 def fit_student(env: Env, data: SegmentData, config: StudentConfig, rng: np.random.Generator,
