@@ -29,7 +29,7 @@ import numpy as np
 
 from nsrl.envs.multiagent.base import MultiAgentEnv
 from nsrl.errors import UserInputError
-from nsrl.learn.comm_baselines import BaselineMask
+from nsrl.learn.comm_baselines import BaselineMask, MaskFn
 from nsrl.learn.comm_rollout import run_episode
 from nsrl.models.transformer import CommTransformer
 
@@ -82,12 +82,17 @@ class CommEvaluation:
 
 def evaluate_comm(env: MultiAgentEnv, model: CommTransformer, baseline: str,
                   degree_bound: int | None = None, episodes: int | None = None,
-                  seed: int = 0) -> CommEvaluation:
-    """Evaluate ``model`` with a baseline's attention mask on every test setting of ``env``."""
+                  seed: int = 0, mask_fn: MaskFn | None = None) -> CommEvaluation:
+    """Evaluate ``model`` with a baseline's attention mask on every test setting of ``env``.
+
+    ``mask_fn`` replaces the named baseline's mask by any mask function (an attention
+    program, a decision tree); ``baseline`` is then only the label of the result.
+    """
     episodes = env.test_episodes if episodes is None else episodes
     if episodes < 1:
         raise UserInputError(f"episodes must be at least 1, got {episodes}")
-    mask = BaselineMask(baseline, env.comm_defaults.degree_bound if degree_bound is None else degree_bound)
+    bound = env.comm_defaults.degree_bound if degree_bound is None else degree_bound
+    mask = BaselineMask(baseline, bound) if mask_fn is None else mask_fn
     root = jax.random.PRNGKey(seed)
     results = []
     for index, setting in enumerate(env.test_settings):
@@ -105,11 +110,11 @@ def evaluate_comm(env: MultiAgentEnv, model: CommTransformer, baseline: str,
                             math.sqrt(float(np.mean([r.metrics[name].std ** 2 for r in results]))))
         for name in results[0].metrics
     }
-    return CommEvaluation(env.name, baseline, mask.degree_bound, results, summary)
+    return CommEvaluation(env.name, baseline, bound, results, summary)
 
 
 @eqx.filter_jit
-def _evaluate_episodes(model: CommTransformer, env: MultiAgentEnv, mask: BaselineMask,
+def _evaluate_episodes(model: CommTransformer, env: MultiAgentEnv, mask: MaskFn,
                        keys: Array, setting: Array | None) -> dict[str, Array]:
     def one(key: Array) -> dict[str, Array]:
         k_params, k_episode = jax.random.split(key)

@@ -156,8 +156,14 @@ def select_senders(arrays: RuleArrays, phi: Array, candidates: Array, seed: Arra
     """
     k = arrays.random.shape[0]
     n = phi.shape[0]
+    return select_from_draws(arrays, phi, candidates, draws(seed, n, k, n))
+
+
+def select_from_draws(arrays: RuleArrays, phi: Array, candidates: Array, uniform: Array) -> tuple[Array, Array]:
+    """:func:`select_senders` given the ``(K, N, N)`` draws of the round's seed."""
+    n = phi.shape[0]
     passed = rule_filters(arrays, phi, candidates)
-    metric = jnp.where(arrays.random[:, None, None], draws(seed, n, k, n), rule_scores(arrays, phi))
+    metric = jnp.where(arrays.random[:, None, None], uniform, rule_scores(arrays, phi))
     ranked = jnp.where(passed, metric, -jnp.inf)
     chosen = jnp.where(jnp.any(passed, axis=-1), jnp.argmax(ranked, axis=-1), -1).T  # (N, K)
     selection = jnp.any(chosen[:, :, None] == jnp.arange(n)[None, None, :], axis=1)
