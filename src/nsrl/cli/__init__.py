@@ -19,6 +19,7 @@ COMMAND_MODULES = [
     "nsrl.cli.train_cmd",
     "nsrl.cli.eval_cmd",
     "nsrl.cli.comm_cmd",
+    "nsrl.cli.synth_comm_cmd",
     "nsrl.cli.show_cmd",
     "nsrl.cli.rollout_cmd",
     "nsrl.cli.verify_cmd",
