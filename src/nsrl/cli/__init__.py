@@ -21,6 +21,7 @@ COMMAND_MODULES = [
     "nsrl.cli.comm_cmd",
     "nsrl.cli.synth_comm_cmd",
     "nsrl.cli.show_cmd",
+    "nsrl.cli.edit_cmd",
     "nsrl.cli.rollout_cmd",
     "nsrl.cli.verify_cmd",
     "nsrl.cli.bench_cmd",
