@@ -1,0 +1,59 @@
+"""``nsrl train <benchmark>`` with a tiny budget runs end to end on every control benchmark.
+
+The budget flags shrink the run to one iteration of two teachers with a few Adam steps, so
+this checks the pipeline (default configuration of reference §3.9, teacher, student,
+evaluation, policy and report files), not the learning quality; most of the time is JIT
+compilation.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+
+import pytest
+
+from nsrl.bench.control import BENCHMARKS
+from nsrl.cli import main
+from nsrl.envs import make
+from nsrl.programs.statemachine import StateMachine
+
+TINY = ["--max-iterations", "1", "--teachers", "2", "--teacher-restarts", "4", "--teacher-steps", "2",
+        "--reference-samples", "4", "--rho", "2", "--validation-rollouts", "4", "--eval-rollouts", "4",
+        "--no-plots", "--quiet"]
+
+
+# Each run is dominated by compiling the teacher for that benchmark (3.5–15 min each when
+# measured on the heavily shared 2-core machine; longer for the swimmer's MJX gradients), so
+# only the pendulum runs by default and the others are opt-in (NSRL_SLOW_TESTS=1) to keep
+# the suite within its time budget.
+SLOW = pytest.mark.skipif(not os.environ.get("NSRL_SLOW_TESTS"),
+                          reason="compiles a full teacher per benchmark (minutes); set NSRL_SLOW_TESTS=1")
+DEFAULT = ("pendulum",)
+CASES = [name if name in DEFAULT else pytest.param(name, marks=SLOW) for name in BENCHMARKS]
+
+
+@pytest.mark.parametrize("name", CASES)
+def test_tiny_train_run_writes_a_policy_for_the_benchmark(name, tmp_path, capsys):
+    env = make(name)
+    assert main(["train", name, "--seed", "0", "--out", str(tmp_path), *TINY]) == 0
+    machine = StateMachine.load(tmp_path / "policy.json")
+    assert machine.env == name
+    assert machine.feature_names == env.feature_names and machine.action_names == env.action_names
+    assert 1 <= machine.num_modes <= env.learn_defaults.num_modes
+    assert machine.max_guard_depth() <= max(1, env.learn_defaults.guard_depth)
+    config = machine.provenance["config"]
+    assert config["segments"] == env.learn_defaults.num_segments
+    assert config["steps_per_segment"] == env.learn_defaults.steps_per_segment
+    report = json.loads((tmp_path / "eval.json").read_text())
+    assert report["iterations"] == 1
+    for split in ("train", "test"):
+        assert report[split]["rollouts"] == 4 and 0.0 <= report[split]["success"] <= 1.0
+    assert "success" in capsys.readouterr().out
+
+
+def test_budget_flags_are_validated(tmp_path, capsys):
+    assert main(["train", "pendulum", "--out", str(tmp_path), "--teacher-restarts", "3", "--rho", "2"]) == 2
+    assert "must exceed rho + 1" in capsys.readouterr().err
+    assert main(["train", "pendulum", "--out", str(tmp_path), "--teacher-steps", "0"]) == 2
+    assert "--teacher-steps must be positive" in capsys.readouterr().err
