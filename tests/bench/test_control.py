@@ -79,3 +79,19 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, argv, message):
     assert main(["bench", "control", "--out", str(tmp_path), *argv]) == 2
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1
+
+
+def test_an_interrupted_run_is_resumed_from_its_checkpoint(smoke_run, tmp_path):
+    from nsrl.bench.adaptive_method import BUDGETS, adaptive
+    from nsrl.envs import make
+    from nsrl.learn.adaptive import AdaptiveTeaching
+
+    # A run that wrote its checkpoint but was stopped before policy.json / learn.json.
+    AdaptiveTeaching(BUDGETS["smoke"]).fit(make("mountain_car"), seed=0, checkpoint_dir=tmp_path)
+    outcome = adaptive("mountain_car", 0, tmp_path, "smoke", 20)
+    record = json.loads((tmp_path / "learn.json").read_text())
+    assert record["resumed"] and record["iterations"] == 1 and not outcome.cached
+    # Same seed and budget as the uninterrupted smoke run: the same policy.
+    out, _ = smoke_run
+    first = json.loads((out / "mountain_car" / "adaptive" / "seed0" / "policy.json").read_text())
+    assert json.loads((tmp_path / "policy.json").read_text())["modes"] == first["modes"]

@@ -2,11 +2,13 @@
 
 It learns a state machine with :class:`nsrl.learn.adaptive.AdaptiveTeaching` under the
 environment's default learning configuration (``Env.learn_defaults``, reference §3.9),
-writes ``policy.json`` and ``learn.json`` into the run directory and evaluates the policy on
-the train and test splits with the executor of ``nsrl eval`` (reference §2.8: the
+writes ``policy.json`` and ``learn.json`` into the run directory and evaluates the policy
+on the train and test splits with the executor of ``nsrl eval`` (reference §2.8: the
 environment's test-time caps, goal-reached termination, success = summed safety ≤ 0.05
 and final goal error < 0.1). A run directory that already holds a ``policy.json`` learned
-with the same budget is reused: nothing is retrained, only re-evaluated.
+with the same budget is reused: nothing is retrained, only re-evaluated. An interrupted
+run (a checkpoint but no policy yet) is resumed; its ``learn_seconds`` then count only the
+resumed part.
 
 Budgets: ``"default"`` is the full configuration of ``nsrl train``; ``"smoke"`` is a
 deliberately tiny one (two teachers, one iteration, a few Adam steps) that only checks the
@@ -74,7 +76,14 @@ def learn(env: Env, seed: int, run_dir: Path, cfg: AdaptiveConfig, budget: str) 
     """Learn a policy into ``run_dir`` (``policy.json``, ``learn.json``, checkpoint)."""
     run_dir.mkdir(parents=True, exist_ok=True)
     started, cpu_started = time.perf_counter(), time.process_time()
-    result = AdaptiveTeaching(cfg).fit(env, seed, checkpoint_dir=run_dir)
+    learner = AdaptiveTeaching(cfg)
+    # An interrupted run (checkpoint, no policy yet) continues where it stopped.
+    resumed = (run_dir / "checkpoint.json").exists()
+    try:
+        result = learner.fit(env, seed, checkpoint_dir=run_dir, resume=resumed)
+    except UserInputError:  # a checkpoint of another configuration: start afresh
+        resumed = False
+        result = learner.fit(env, seed, checkpoint_dir=run_dir)
     seconds = time.perf_counter() - started
     # CPU time of this process (all threads): on a shared machine wall time overstates the cost.
     cpu_seconds = time.process_time() - cpu_started
@@ -93,7 +102,7 @@ def learn(env: Env, seed: int, run_dir: Path, cfg: AdaptiveConfig, budget: str) 
     machine = StateMachine(m.modes, m.transitions, m.feature_names, m.action_names, env.name, provenance)
     machine.save(run_dir / "policy.json")
     record = {"env": env.name, "seed": seed, "budget": budget, "learn_seconds": seconds,
-              "learn_cpu_seconds": cpu_seconds,
+              "learn_cpu_seconds": cpu_seconds, "resumed": resumed,
               "iterations": len(result.history), "best_iteration": result.best_iteration,
               "seconds": result.seconds, "history": [asdict(r) for r in result.history]}
     (run_dir / "learn.json").write_text(json.dumps(record, indent=2) + "\n")

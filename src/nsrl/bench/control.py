@@ -124,8 +124,7 @@ def write_plots(env: Env, policy_path: Path, out_dir: Path) -> list[Path]:
         verdict = "success" if bool(traj.outcome.success) else "failure"
         title = (f"{env.name} [{split}]: " + ", ".join(f"{k} = {v:.4g}" for k, v in scalars.items())
                  + f" ({verdict})")
-        scene_params = {k: v for k, v in params.items()}
-        written.append(save_figure(plot_scene(env, rollout, scene_params, title=title),
+        written.append(save_figure(plot_scene(env, rollout, params, title=title),
                                    out_dir / f"rollout_{split}.png"))
         written.append(save_figure(plot_actions(rollout, env.action_names, title=title),
                                    out_dir / f"actions_{split}.png"))
@@ -145,7 +144,7 @@ def results_markdown(outcomes: Sequence[MethodOutcome], command: str, total_seco
     lines = [
         "# Control benchmarks",
         "",
-        f"Command: `{command}`" if command else "",
+        f"Command: `{command}`" if command else "Command: (called from Python)",
         f"Date: {datetime.date.today().isoformat()}; machine: {platform.machine()}, "
         f"Python {platform.python_version()}, JAX {jax.__version__} on {jax.default_backend().upper()}.",
         f"Total wall time of this invocation: {total_seconds:.0f} s "
@@ -171,7 +170,7 @@ def results_markdown(outcomes: Sequence[MethodOutcome], command: str, total_seco
             g = o.extra["test_goal"]
             lines.append(f"| {o.env} | {o.method} | {o.seed} | {_fmt(g['G'], 4)} | {_fmt(g['T_G'], 1)} | "
                          f"{_fmt(g['reached'])} |")
-    return "\n".join(line for line in lines if line is not None) + "\n"
+    return "\n".join(lines) + "\n"
 
 
 def write_results(out: Path, outcomes: Sequence[MethodOutcome], command: str, total_seconds: float) -> None:
