@@ -139,6 +139,36 @@ def test_step_mode_cuts_the_gradient_through_the_state():
     assert float(episode.loss) == float(step.loss)
     assert float(jnp.abs(through).sum()) > 0 and float(jnp.abs(cut).sum()) == 0
 
+def test_compacted_params_keep_the_real_agents_in_slot_order():
+    params = ENV.sample_params(jax.random.PRNGKey(1), "0,2")
+    compact = ENV.compact_params(params, 20)
+    rows = np.flatnonzero(np.asarray(params["agent_mask"]))
+    assert rows.tolist() == list(range(10)) + list(range(20, 30))
+    for name in ("start", "goals", "group", "agent_mask"):
+        np.testing.assert_array_equal(np.asarray(compact[name]), np.asarray(params[name])[rows])
+    assert ENV.compact_params(params, 40) is params
+
+
+class QuietShortCross(ShortCross):
+    """ShortCross without observation noise: episodes are deterministic given the model."""
+
+    noise_std = 0.0
+
+
+def test_compacted_agents_train_on_the_same_episodes():
+    # Without noise and dropout nothing random depends on the slot count, so one update on
+    # per-count compacted episodes equals one on the padded vmap batch.
+    env = QuietShortCross(name="quiet-short-cross")
+    config = replace(TINY, episodes=4, dropout=0.0)
+    seen_compact, seen_padded = [], []
+    compact = CommTeacher(config).fit(env, seed=3, callback=seen_compact.append)
+    padded = CommTeacher(replace(config, compact_agents=False)).fit(env, seed=3, callback=seen_padded.append)
+    np.testing.assert_allclose(seen_compact[0].loss_per_step, seen_padded[0].loss_per_step, rtol=1e-5)
+    for x, y in zip(leaves(compact), leaves(padded), strict=True):
+        np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-6)
+    assert any(not np.array_equal(x, y) for x, y in zip(leaves(compact), leaves(initial_model())))
+
+
 def test_progress_and_checkpoint_state(uninterrupted):
     _, out, seen = uninterrupted
     assert [p.episodes_done for p in seen] == [4, 8, 12, 16]

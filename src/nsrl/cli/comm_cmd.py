@@ -39,6 +39,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--checkpoint-every", type=int, default=CommTeacherConfig.checkpoint_every,
                    help="episodes between checkpoints (default: %(default)s)")
     p.add_argument("--degree-bound", type=int, help="d0 for dist (default: the task's)")
+    p.add_argument("--padded", action="store_true",
+                   help="simulate every episode in the task's full agent slots (vmap over the batch) "
+                        "instead of with its real agents only; slower, for comparison")
     p.add_argument("--resume", action="store_true", help="continue the checkpoint in --out")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -58,7 +61,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run_train(args: argparse.Namespace) -> int:
     env = make(args.task)
     config = CommTeacherConfig(baseline=args.baseline, episodes=args.episodes, batch_size=args.batch,
-                               checkpoint_every=args.checkpoint_every, degree_bound=args.degree_bound)
+                               checkpoint_every=args.checkpoint_every, degree_bound=args.degree_bound,
+                               compact_agents=not args.padded)
     teacher = CommTeacher(config)
     total = teacher.total_episodes(env)
     teacher.check_checkpoint_dir(args.out, args.resume)

@@ -7,11 +7,17 @@ simulator — through the whole 200-step episode for the formation tasks, cut at
 state for unlabeled goals. Adam with learning rate 1e-3, no schedule or clipping, a fresh
 task configuration every episode, 10k episodes by default.
 
-The original updated after every single episode. Here ``batch_size`` episodes are
-simulated side by side with ``vmap`` and one Adam step is taken on their mean loss
-(default 4: 1.1–1.8× the episodes per second of one-episode updates on the 2-core
-machine, at a quarter of the updates). The same machinery trains the ``dist`` and
-``no-comm`` baselines from scratch, with their masks in place during training.
+The original updated after every single episode. Here one Adam step is taken on the mean
+loss of ``batch_size`` episodes (default 4, a quarter of the updates). With
+``compact_agents`` (the default) every episode is simulated with only its real agents —
+one compiled gradient function per agent count (10, 20, 30 or 40 in random-cross), and
+the cost of a step grows with the square of the count — and the episodes' gradients are
+averaged before the step; without it, the ``batch_size`` episodes are simulated side by
+side with ``vmap`` in the task's ``max_agents`` slots. Both train on the same episodes
+(same starts, goals and groups); only the draws of the observation noise and dropout
+differ; on random-cross the compacted updates ran 2.35× as many episodes per second
+(BENCHMARKS.md). The same machinery trains the ``dist`` and ``no-comm`` baselines from scratch,
+with their masks in place during training.
 
 Randomness: update ``u`` uses ``fold_in(key(seed + 1), u)`` (the model is initialised
 from ``key(seed)``), so a run resumed from a checkpoint continues exactly as an
@@ -57,6 +63,8 @@ class CommTeacherConfig:
     model_dim: int = 16
     ff_dim: int = 16
     dropout: float = 0.1
+    #: simulate each episode with its real agents only (see the module docstring)
+    compact_agents: bool = True
 
     def validate(self) -> None:
         """Raise :class:`UserInputError` on an impossible setting."""
@@ -143,7 +151,9 @@ class CommTeacher:
             opt_state = optimizer.init(eqx.filter(model, eqx.is_array))
             updates_done, history, elapsed_before = 0, [], 0.0
 
-        update = _make_update(env, self.mask(env), c.learning_rate, c.batch_size)
+        update = (_make_compact_update(env, self.mask(env), c.learning_rate, c.batch_size)
+                  if c.compact_agents and env.per_agent_params else
+                  _make_update(env, self.mask(env), c.learning_rate, c.batch_size))
         update_keys = jax.random.PRNGKey(seed + 1)
         total_updates = total // c.batch_size
         start = time.perf_counter()
@@ -241,5 +251,51 @@ def _make_update(env: MultiAgentEnv, mask: BaselineMask, learning_rate: float,
         loss, grads = eqx.filter_value_and_grad(batch_loss)(model, key)
         updates, opt_state = optimizer.update(grads, opt_state, eqx.filter(model, eqx.is_array))
         return eqx.apply_updates(model, updates), opt_state, loss
+
+    return update
+
+
+@functools.lru_cache(maxsize=16)
+def _make_compact_update(env: MultiAgentEnv, mask: BaselineMask, learning_rate: float,
+                         batch_size: int) -> Callable[[CommTransformer, optax.OptState, Array],
+                                                      tuple[CommTransformer, optax.OptState, Array]]:
+    """The Adam step of :func:`_make_update` with every episode run on its real agents only.
+
+    The episodes are those of :func:`_make_update` (same keys, same parameters); each one's
+    gradient comes from a function compiled for its agent count, and the step uses their
+    mean. Cached like :func:`_make_update`.
+    """
+    optimizer = optax.adam(learning_rate)
+
+    @jax.jit
+    def counts(key: Array) -> Array:
+        def count(k: Array) -> Array:
+            return jnp.sum(env.sample_params(jax.random.split(k)[0])["agent_mask"])
+        return jax.vmap(count)(jax.random.split(key, batch_size))
+
+    @functools.cache
+    def episode_grad(count: int) -> Callable[[CommTransformer, Array, Array], tuple[Array, Any]]:
+        def episode_loss(model: CommTransformer, key: Array) -> Array:
+            k_params, k_episode = jax.random.split(key)
+            params = env.compact_params(env.sample_params(k_params), count)
+            return run_episode(model, env, mask, params, k_episode, train=True).loss
+
+        @eqx.filter_jit
+        def grad(model: CommTransformer, key: Array, index: Array) -> tuple[Array, Any]:
+            return eqx.filter_value_and_grad(episode_loss)(model, jax.random.split(key, batch_size)[index])
+        return grad
+
+    @eqx.filter_jit
+    def apply(model: CommTransformer, opt_state: optax.OptState, losses: tuple[Array, ...],
+              grads: tuple[Any, ...]) -> tuple[CommTransformer, optax.OptState, Array]:
+        mean = jax.tree_util.tree_map(lambda *g: sum(g) / len(g), *grads)
+        updates, opt_state = optimizer.update(mean, opt_state, eqx.filter(model, eqx.is_array))
+        return eqx.apply_updates(model, updates), opt_state, jnp.mean(jnp.stack(losses))
+
+    def update(model: CommTransformer, opt_state: optax.OptState,
+               key: Array) -> tuple[CommTransformer, optax.OptState, Array]:
+        results = [episode_grad(int(n))(model, key, jnp.asarray(i))
+                   for i, n in enumerate(jax.device_get(counts(key)))]
+        return apply(model, opt_state, tuple(r[0] for r in results), tuple(r[1] for r in results))
 
     return update

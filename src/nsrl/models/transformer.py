@@ -122,8 +122,9 @@ class AttentionRound(eqx.Module):
         weights = jax.nn.softmax(jnp.where(selected, scores, _MASKED_SCORE), axis=-1)
         attention = jnp.where(selected, weights, 0.0)
         dropped = _dropout(attention, self.dropout, keys[0])
-        values = _linear_rows(self.value, inputs)[None, :, :] + edge_values  # (N, N, d)
-        message = _linear_rows(self.out, jnp.einsum("ij,ijd->id", dropped, values))  # eq. 3.3
+        # eq. 3.3, Σ_j α_ij (W_v u_j + ev_ij) split in two so that no (N, N, d) sum is built
+        mixed = dropped @ _linear_rows(self.value, inputs) + jnp.einsum("ij,ijd->id", dropped, edge_values)
+        message = _linear_rows(self.out, mixed)
         hidden = jax.vmap(self.norm1)(inputs + _dropout(message, self.dropout, keys[1]))
         inner = _dropout(jax.nn.relu(_linear_rows(self.ff1, hidden)), self.dropout, keys[2])
         block = _dropout(_linear_rows(self.ff2, inner), self.dropout, keys[3])

@@ -94,6 +94,9 @@ class MultiAgentEnv(abc.ABC):
     #: show 10 + loss for unlabeled goals: the number of uncovered goals)
     report_offset: float = 0.0
     comm_defaults: CommDefaults = CommDefaults(rounds=1, degree_bound=1, bptt="episode")
+    #: the keys of ``params`` that hold one row per agent slot; :meth:`compact_params` keeps
+    #: the rows of real agents only (empty: the task cannot be compacted)
+    per_agent_params: tuple[str, ...] = ()
 
     def __init__(self, *, name: str | None = None, link_failure: float = 0.0,
                  degree_bound: int | None = None) -> None:
@@ -175,6 +178,24 @@ class MultiAgentEnv(abc.ABC):
     def loss(self, state: Array, action: Array, next_state: Array, params: Params) -> Array:
         """Per-step loss ``L_t`` (negative reward of thesis eq. 7.1)."""
         return sum(self.loss_components(state, action, next_state, params).values())
+
+    def compact_params(self, params: Params, count: int) -> Params:
+        """``params`` with only the first ``count`` real agents, in slot order.
+
+        Padded slots never influence an episode, so an episode run on the compacted
+        parameters is the same episode with ``count`` instead of ``max_agents`` slots (the
+        random draws of its noise differ, their distribution does not) — and the cost of a
+        step grows with the square of the slot count. ``count`` must be at least the number
+        of real agents; it is static (one compiled function per count). Tasks without
+        :attr:`per_agent_params` are returned unchanged.
+        """
+        if count >= self.max_agents or not self.per_agent_params:
+            return params
+        index = jnp.nonzero(params["agent_mask"], size=count, fill_value=0)[0]
+        compacted = dict(params)
+        for name in self.per_agent_params:
+            compacted[name] = params[name][index]
+        return compacted
 
     def check_setting(self, setting: str | None) -> None:
         """Raise :class:`EnvError` unless ``setting`` is ``None`` or a known setting name."""

@@ -43,6 +43,7 @@ class FormationEnv(MultiAgentEnv):
     action_dim = 2
     horizon = 200
     noise_std = NOISE_STD
+    per_agent_params = ("start", "goals", "group", "agent_mask")
 
     def velocity(self, state: Array, action: Array, params: Params) -> Array:
         return action
