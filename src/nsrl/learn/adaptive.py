@@ -48,6 +48,7 @@ from nsrl.programs.statemachine import StateMachine
 from nsrl.rollout import evaluate_batch
 
 CHECKPOINT_VERSION = 1
+MIN_MODE_STEPS = 3.0  #: mean control steps per mode entry below which a student chatters
 
 
 @dataclass(frozen=True)
@@ -241,17 +242,22 @@ class _Run:
         self.last_data = data
         t2 = time.perf_counter()
 
-        # Validate every candidate student; keep the best (ties: the earlier candidate).
-        val_cost = np.inf
+        # Validate every candidate student; keep the best (ties: the earlier candidate). A
+        # student whose modes last under MIN_MODE_STEPS steps on average "chatters": it blends
+        # modes by switching every step, which no teacher did; it is chosen only if all do.
+        best_key: tuple[bool, float] = (True, np.inf)
         for candidate in students:
             outcome = evaluate_batch(env, compile_machine(candidate.machine), self.val_params, self.val_inits,
                                      env.caps)
             costs = np.asarray(outcome.safety + outcome.goal, dtype=np.float64)
             costs = np.where(np.isfinite(costs), costs, 1e6)
-            if costs.mean() < val_cost:
-                val_cost, val_costs = float(costs.mean()), costs
+            steps_per_mode = float(np.asarray(outcome.steps).sum() / max(np.asarray(outcome.switches).sum(), 1))
+            key = (len(students) > 1 and steps_per_mode < MIN_MODE_STEPS, float(costs.mean()))
+            if key < best_key:
+                best_key, val_costs = key, costs
                 val_success = float(np.asarray(outcome.success).mean())
                 self.student = candidate
+        val_cost = best_key[1]
         t3 = time.perf_counter()
 
         improved = val_cost < self.best_cost - 1e-9
