@@ -86,15 +86,16 @@ def teacher():
 
 @pytest.fixture(scope="module")
 def dataset(teacher):
-    return synth.collect_dataset(ENV, teacher, rollouts=4, states_per_rollout=3, key=jax.random.PRNGKey(0))
+    # the same sizes as the end-to-end run below, so the rollouts compile once
+    return synth.collect_dataset(ENV, teacher, rollouts=2, states_per_rollout=3, key=jax.random.PRNGKey(0))
 
 
 def test_dataset_and_objective_agree_with_the_neurosymbolic_transformer(teacher, dataset):
-    assert dataset.size == 12 and dataset.attention.shape == (12, 1, 40, 40)
+    assert dataset.size == 6 and dataset.attention.shape == (6, 1, 40, 40)
     fmap = feature_map_for(ENV)
     relaxed = synth.random_relaxed(jax.random.PRNGKey(3), 3, fmap.dim)
     rules = synth.concrete_rules(jax.random.PRNGKey(4), relaxed, True)
-    parts = synth.make_objective(ENV, teacher, dataset, 0, 0.5, fmap, chunk=5, rules=3)(rules)
+    parts = synth.make_objective(ENV, teacher, dataset, 0, 0.5, fmap, chunk=4, rules=3)(rules)
     # the same numbers state by state with the full model and no precomputation
     @jax.jit
     def plain(node, edge, links, mask, action, seed):
