@@ -44,7 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from nsrl.bench.methods import MethodOutcome
+from nsrl.bench.methods import MethodOutcome, cached_record
 from nsrl.envs import Env, EvalCaps, make
 from nsrl.envs.base import GOAL_REACHED_TOL, SUCCESS_GOAL_MAX, SplitSpec
 from nsrl.errors import UserInputError
@@ -382,7 +382,7 @@ def method_outcome(env_name: str, seed: int, run_dir: Path, budget: str, episode
     env = make(env_name)
     cfg = budget_config(budget)
     run_dir.mkdir(parents=True, exist_ok=True)
-    record = _cached(run_dir, budget)
+    record = cached_record(run_dir, budget)
     cached = record is not None
     if record is None:
         result = learn(env, seed, cfg, train_split, log=log)
@@ -413,16 +413,6 @@ def method_outcome(env_name: str, seed: int, run_dir: Path, budget: str, episode
     return MethodOutcome(method="direct-opt", env=env_name, seed=seed, train_success=summaries["train"].success,
                          test_success=summaries["test"].success, wall_s=0.0 if cached else record["learn_seconds"],
                          cached=cached, extra=extra)
-
-
-def _cached(run_dir: Path, budget: str) -> dict[str, Any] | None:
-    try:
-        record = json.loads((run_dir / "learn.json").read_text())
-    except (OSError, ValueError):
-        return None
-    if record.get("budget") != budget or not (run_dir / "policy.json").exists():
-        return None
-    return record
 
 
 __all__ = ["DirectOptConfig", "BUDGETS", "budget_config", "learn", "to_machine", "relaxed_loss",

@@ -29,7 +29,7 @@ import jax
 import numpy as np
 
 from nsrl import __version__
-from nsrl.bench.methods import MethodOutcome, register_method
+from nsrl.bench.methods import MethodOutcome, cached_record, register_method
 from nsrl.envs import Env, make
 from nsrl.errors import UserInputError
 from nsrl.evaluation import evaluate, evaluate_outcomes
@@ -106,17 +106,6 @@ def learn(env: Env, seed: int, run_dir: Path, cfg: AdaptiveConfig, budget: str) 
               "iterations": len(result.history), "best_iteration": result.best_iteration,
               "seconds": result.seconds, "history": [asdict(r) for r in result.history]}
     (run_dir / "learn.json").write_text(json.dumps(record, indent=2) + "\n")
-    return record
-
-
-def cached_record(run_dir: Path, budget: str) -> dict[str, Any] | None:
-    """The ``learn.json`` of a finished run with this budget in ``run_dir``, if any."""
-    try:
-        record = json.loads((run_dir / "learn.json").read_text())
-    except (OSError, ValueError):
-        return None
-    if record.get("budget") != budget or not (run_dir / "policy.json").exists():
-        return None
     return record
 
 

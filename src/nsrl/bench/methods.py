@@ -8,6 +8,7 @@ train and test splits under the same success rule as ``nsrl eval``.
 
 from __future__ import annotations
 
+import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Protocol
@@ -36,6 +37,17 @@ class Method(Protocol):
 
 
 METHODS: dict[str, Method] = {}
+
+
+def cached_record(run_dir: Path, budget: str) -> dict[str, Any] | None:
+    """The ``learn.json`` of a finished run with this budget in ``run_dir``, if any."""
+    try:
+        record = json.loads((run_dir / "learn.json").read_text())
+    except (OSError, ValueError):
+        return None
+    if record.get("budget") != budget or not (run_dir / "policy.json").exists():
+        return None
+    return record
 
 
 def register_method(name: str) -> Callable[[Method], Method]:
