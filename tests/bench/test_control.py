@@ -36,6 +36,8 @@ def test_writes_results_json_markdown_and_plots(smoke_run):
     run_dir = out / "mountain_car" / "adaptive" / "seed0"
     for name in ("rollout_train.png", "rollout_test.png", "actions_train.png", "actions_test.png"):
         assert (run_dir / name).stat().st_size > 1000
+    assert (out / "success_train.png").exists() and (out / "success_test.png").exists()
+    assert row["extra"]["train_goal"]["G"] >= 0.0
     assert sorted(row["extra"]["plots"]) == sorted(
         f"mountain_car/adaptive/seed0/{n}" for n in ("rollout_train.png", "actions_train.png",
                                                      "rollout_test.png", "actions_test.png"))
@@ -66,7 +68,65 @@ def test_methods_come_from_the_registry(tmp_path, monkeypatch):
                                    log=lambda _: None)
     assert calls == [("pendulum", 3, "b", 7), ("pendulum", 4, "b", 7)]
     assert [o.test_success for o in outcomes] == [0.25, 0.25]
-    assert "| pendulum | fixed | 4 | 0.500 | 0.250 |" in (tmp_path / "results.md").read_text()
+    assert "| pendulum | fixed | 4 | `b` | 0.500 | 0.250 |" in (tmp_path / "results.md").read_text()
+
+
+def _fake(name, calls, success=(0.5, 0.25)):
+    @register_method(name)
+    def fake(env_name, seed, run_dir, budget, episodes):
+        calls.append((name, env_name, budget))
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / "result.json").write_text(json.dumps({"budget": budget}))  # as the RL baselines
+        goal = {"G": 0.5, "T_G": 12.0, "reached": 0.25}
+        return MethodOutcome(name, env_name, seed, *success, 1.0,
+                             extra={"learn_seconds": 1.0, "train_goal": goal, "test_goal": goal})
+    return fake
+
+
+def test_per_method_budgets_cached_runs_and_charts(tmp_path, monkeypatch):
+    for name in ("fa", "fb"):
+        monkeypatch.setitem(METHODS, name, None)
+    calls = []
+    _fake("fa", calls, (1.0, 0.0))
+    _fake("fb", calls)
+    quiet = {"log": lambda _: None, "plots": True}
+    # fb's run exists on acrobot only; "fb:cached" reuses it there and skips pendulum
+    control.run_control(["acrobot"], [0], ["fb"], tmp_path, budget="fb:b1", **quiet)
+    calls.clear()
+    logs = []
+    outcomes = control.run_control(["pendulum", "acrobot"], [0], ["fa", "fb"], tmp_path,
+                                   budget="fa:x=1,y=2 fb:cached", log=logs.append)
+    assert calls == [("fa", "pendulum", "x=1,y=2"), ("fa", "acrobot", "x=1,y=2"), ("fb", "acrobot", "b1")]
+    assert [(o.env, o.method) for o in outcomes] == [("pendulum", "fa"), ("acrobot", "fa"), ("acrobot", "fb")]
+    assert any("pendulum fb seed 0: no finished run" in line for line in logs)
+    md = (tmp_path / "results.md").read_text()
+    assert "| acrobot | fb | 0 | `b1` |" in md and "fa `x=1,y=2`; fb `cached`" in md
+    assert "| acrobot | fa | 0 | 0.5000 | 12.0 | 0.250 | 0.5000 | 12.0 | 0.250 |" in md  # train and test G, T_G
+    for split in ("train", "test"):
+        assert (tmp_path / f"success_{split}.png").stat().st_size > 5000
+    assert json.loads((tmp_path / "results.json").read_text())["meta"]["budgets"] == {"fa": "x=1,y=2",
+                                                                                      "fb": "cached"}
+
+
+def test_parse_budgets():
+    assert control.parse_budgets("default", ["a", "b"]) == {"a": "default", "b": "default"}
+    assert control.parse_budgets("a:t=1,c=2 smoke", ["a", "b"]) == {"a": "t=1,c=2", "b": "smoke"}
+    assert control.parse_budgets({"b": "x"}, ["a", "b"]) == {"a": "default", "b": "x"}
+    for bad, message in (("a:1 a:2", "two budgets for 'a'"), ("s1 s2", "two budgets"),
+                         ("c:1", "which --methods does not run"), ("a:", "expected METHOD:SPEC")):
+        with pytest.raises(control.UserInputError, match=message):
+            control.parse_budgets(bad, ["a", "b"])
+
+
+def test_bar_chart_marks_missing_runs():
+    from nsrl.viz.bench_bars import plot_success_bars, success_by_cell
+
+    rows = [MethodOutcome("m1", "car", s, 0.2 * s, 0.1, 1.0) for s in (1, 2)]
+    assert success_by_cell(rows, "train") == {("car", "m1"): [0.2, 0.4]}
+    fig = plot_success_bars(rows, "train", ["car", "quad"], ["m1", "m2"])
+    ax = fig.axes[0]
+    assert [round(p.get_height(), 6) for p in ax.patches] == [0.3]  # mean over the two seeds
+    assert sum(t.get_text() == "n/r" for t in ax.texts) == 3  # m1 on quad, m2 on both
 
 
 @pytest.mark.parametrize("argv, message", [
@@ -74,6 +134,7 @@ def test_methods_come_from_the_registry(tmp_path, monkeypatch):
     (["--envs", "nope"], "unknown environment 'nope'"),
     (["--seeds", "x"], "--seeds: expected integers"),
     (["--episodes", "0"], "--episodes must be positive"),
+    (["--budget", "ppo:smoke"], "which --methods does not run"),
 ])
 def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, argv, message):
     assert main(["bench", "control", "--out", str(tmp_path), *argv]) == 2

@@ -34,8 +34,10 @@ def _rl_outcome(algo: str, env_name: str, seed: int, run_dir: Path, budget: str,
         "test": test,
     }
     if not make(env_name).infinite:
-        extra["test_goal"] = {"G": test["mean_final_goal_error"], "T_G": test["mean_time_to_goal"],
-                              "reached": test["goal_reached"]}
+        for split in ("train", "test"):
+            r = result[split]
+            extra[f"{split}_goal"] = {"G": r["mean_final_goal_error"], "T_G": r["mean_time_to_goal"],
+                                      "reached": r["goal_reached"]}
     return MethodOutcome(method=algo, env=env_name, seed=seed, train_success=result["train"]["success"],
                          test_success=test["success"], wall_s=0.0 if result["cached"] else result["learn_seconds"],
                          cached=result["cached"], extra=extra)

@@ -409,6 +409,7 @@ def method_outcome(env_name: str, seed: int, run_dir: Path, budget: str, episode
              "train": summaries["train"].to_dict(), "test": summaries["test"].to_dict(),
              "policy": str(run_dir / "policy.json")}
     if not env.infinite:
+        extra["train_goal"] = goal_statistics(env, machine, train_split, episodes)
         extra["test_goal"] = goal_statistics(env, machine, "test", episodes)
     return MethodOutcome(method="direct-opt", env=env_name, seed=seed, train_success=summaries["train"].success,
                          test_success=summaries["test"].success, wall_s=0.0 if cached else record["learn_seconds"],

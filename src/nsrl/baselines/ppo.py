@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from nsrl.baselines.rl_envs import RLEval, VecCore, evaluate_policy, task
+from nsrl.baselines.rl_envs import RLEval, VecCore, evaluate_jax_policy, evaluate_policy, task
 from nsrl.envs.base import SplitSpec
 from nsrl.errors import UserInputError
 
@@ -231,9 +231,21 @@ def policy_fn(model, algo: str):
     return act
 
 
-def evaluate(model, algo: str, env_name: str, split: SplitSpec, episodes: int, seed: int = EVAL_SEED) -> RLEval:
-    """``episodes`` lock-step episodes of ``split`` under the RL environment's horizon."""
-    return evaluate_policy(env_name, policy_fn(model, algo), split, episodes, seed)
+def evaluate(model, algo: str, env_name: str, split: SplitSpec, episodes: int, seed: int = EVAL_SEED,
+             batched: bool = True) -> RLEval:
+    """``episodes`` lock-step episodes of ``split`` under the RL environment's horizon.
+
+    ``batched`` (the default) exports the actor to JAX and runs every episode in one jitted
+    loop (:mod:`nsrl.baselines.jax_policy`); ``batched=False`` calls ``model.predict`` once
+    per step, the reference the export is tested against.
+    """
+    if not batched:
+        return evaluate_policy(env_name, policy_fn(model, algo), split, episodes, seed)
+    from nsrl.baselines import jax_policy
+
+    weights = jax_policy.export_policy(model)
+    return evaluate_jax_policy(env_name, jax_policy.apply, weights, jax_policy.initial_carry(weights, episodes),
+                               split, episodes, seed)
 
 
 def run(algo: str, env_name: str, seed: int, run_dir: Path, budget: str = "default", episodes: int = 1000,

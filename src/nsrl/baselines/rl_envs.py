@@ -503,11 +503,69 @@ def evaluate_policy(name: str, policy: PolicyFn, split: SplitSpec = "train", epi
         obs_np = np.asarray(obs, np.float32)
         if done.all():
             break
-    safety = np.asarray(ep.safety, float)
+    return _score(name, split, dt, np.asarray(ep.safety, float), goal, returns, length)
+
+
+JaxPolicyFn = Callable[[Any, Any, Array], tuple[Any, Array]]
+
+
+def evaluate_jax_policy(name: str, apply: JaxPolicyFn, weights: Any, carry: Any, split: SplitSpec = "train",
+                        episodes: int = 1000, seed: int = 0, horizon: int | None = None) -> RLEval:
+    """:func:`evaluate_policy` for a policy written in JAX: the whole rollout in one jitted loop.
+
+    ``apply(weights, carry, obs)`` maps the policy's batched recurrent state (any pytree with
+    a leading episode axis; ``carry`` is its initial value) and a batch of observations to the
+    new state and a batch of actions. Same episodes (for the same ``seed``), termination,
+    freezing of finished episodes and scores as :func:`evaluate_policy`; the loop stops when
+    every episode has ended. ``apply`` must be hashable (a module-level function).
+    """
+    if episodes <= 0:
+        raise EnvError(f"the number of episodes must be positive, got {episodes}")
+    t = task(name)
+    ranges = _ranges_key(t.ranges(split))
+    dt = t.dt(split)
+    limit = int(horizon if horizon is not None else t.horizon(split))
+    keys = jax.random.split(jax.random.PRNGKey(seed), episodes)
+    ep, goal, returns, length = _jax_rollout(t, dt, ranges, apply, weights, carry, keys, jnp.asarray(limit))
+    safety, goal = np.asarray(ep.safety, float), np.asarray(goal, float)
+    return _score(name, split, dt, safety, goal, np.asarray(returns, float), np.asarray(length))
+
+
+@partial(jax.jit, static_argnums=(0, 1, 2, 3))
+def _jax_rollout(t: RLTask, dt: float, ranges: tuple, apply: JaxPolicyFn, weights, carry, keys, limit):
+    ep, params, obs = jax.vmap(lambda k: _reset(t, k, ranges))(keys)
+    n = keys.shape[0]
+    dtype = ep.safety.dtype
+    vstep = jax.vmap(lambda e, a, p: _step(t, dt, e, a, p))
+
+    def cond(c):
+        i, _, _, _, done, *_ = c
+        return (i < limit) & ~jnp.all(done)
+
+    def body(c):
+        i, ep, obs, pcarry, done, goal, returns, length = c
+        pcarry, action = apply(weights, pcarry, obs.astype(jnp.float32))
+        new, obs, reward, terminated, g = vstep(ep, action.astype(jnp.float32), params)
+        keep = lambda a, b: jnp.where(done.reshape((-1,) + (1,) * (a.ndim - 1)), a, b)  # noqa: E731
+        new = jax.tree_util.tree_map(keep, ep, new)
+        live = ~done
+        returns = returns + jnp.where(live, reward, 0.0)
+        goal = jnp.where(live, g, goal)
+        length = jnp.where(live, i + 1, length)
+        return i + 1, new, obs, pcarry, done | terminated, goal, returns, length
+
+    init = (jnp.zeros((), jnp.int32), ep, obs, carry, jnp.zeros(n, bool), jnp.full(n, jnp.inf, dtype),
+            jnp.zeros(n, dtype), jnp.zeros(n, jnp.int32))
+    _, ep, _, _, _, goal, returns, length = jax.lax.while_loop(cond, body, init)
+    return ep, goal, returns, length
+
+
+def _score(name: str, split: SplitSpec, dt: float, safety: np.ndarray, goal: np.ndarray, returns: np.ndarray,
+           length: np.ndarray) -> RLEval:
     success = is_success(safety, goal)
     reached = np.isfinite(goal) & (goal < SUCCESS_GOAL_MAX)
     return RLEval(
-        env=name, split=split if isinstance(split, str) else _label(split), episodes=episodes,
+        env=name, split=split if isinstance(split, str) else _label(split), episodes=int(goal.shape[0]),
         success=float(success.mean()), mean_safety_error=float(np.mean(safety)),
         mean_final_goal_error=float(np.mean(goal)),
         mean_time_to_goal=float(np.mean(length[reached]) * dt) if reached.any() else float("nan"),

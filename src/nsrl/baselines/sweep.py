@@ -1,8 +1,8 @@
 """Thesis Figure 6-9: vary the car's training distribution, d ~ U[d_min, 13], and test on the
 fixed test split d ~ U[11, 12].
 
-``python -m nsrl.baselines.sweep --methods ppo --d-min 13,12.5,12,11.5,11.2,11 --budget default
---out runs/fig6-9`` trains one model per (method, d_min) in ``OUT/<method>/dmin<d_min>`` (cached
+``python -m nsrl.baselines.sweep --methods adaptive,ppo --d-min 13,12.5,12,11.5,11.2,11 --budget default
+--out runs/fig6-9`` trains one policy per (method, d_min) in ``OUT/<method>/dmin<d_min>`` (cached
 there like every baseline run), writes ``OUT/sweep.json`` and plots train and test success
 against d_min (``OUT/fig6-9.png``).
 """
@@ -19,7 +19,7 @@ from nsrl.errors import UserInputError
 
 D_MINS = (13.0, 12.5, 12.0, 11.5, 11.2, 11.0)
 D_MAX = 13.0
-METHODS = ("ppo", "ppo-lstm", "direct-opt")
+METHODS = ("adaptive", "ppo", "ppo-lstm", "direct-opt")
 
 
 def train_range(d_min: float, d_max: float = D_MAX) -> dict[str, tuple[float, float]]:
@@ -43,7 +43,42 @@ def run_point(method: str, d_min: float, out: Path, budget: str, episodes: int, 
         o = method_outcome("car", seed, run_dir, budget, episodes, train_split=split)
         return {"method": method, "d_min": d_min, "train": o.train_success, "test": o.test_success,
                 "learn_seconds": o.extra["learn_seconds"], "budget": budget}
+    if method == "adaptive":
+        return _adaptive_point(d_min, split, run_dir, budget, episodes, seed)
     raise UserInputError(f"unknown method {method!r} for the sweep; known: {', '.join(METHODS)}")
+
+
+def car_with_train_range(d_min: float, d_max: float = D_MAX):
+    """A car environment whose ``"train"`` split is d ~ U[d_min, d_max] (test split unchanged).
+
+    Adaptive teaching draws its teachers' and validation states from the ``"train"`` split,
+    so the sweep gives it an environment instance with that split replaced (a copy: the
+    registry's car and its compiled functions are untouched).
+    """
+    import copy
+
+    from nsrl.envs import make
+
+    env = copy.copy(make("car"))
+    env.splits = {**env.splits, "train": train_range(d_min, d_max)}
+    return env
+
+
+def _adaptive_point(d_min: float, split, run_dir: Path, budget: str, episodes: int, seed: int) -> dict[str, Any]:
+    from nsrl.bench.adaptive_method import EVAL_SEED, budget_config, learn
+    from nsrl.bench.methods import cached_record
+    from nsrl.evaluation import evaluate
+    from nsrl.programs.statemachine import StateMachine
+
+    env = car_with_train_range(d_min)
+    record = cached_record(run_dir, budget)
+    if record is None:
+        record = learn(env, seed, run_dir, budget_config(budget), budget)
+    machine = StateMachine.load(run_dir / "policy.json")
+    train = evaluate(env, machine, split, episodes, seed=EVAL_SEED)
+    test = evaluate(env, machine, "test", episodes, seed=EVAL_SEED)
+    return {"method": "adaptive", "d_min": d_min, "train": train.success, "test": test.success,
+            "learn_seconds": record["learn_seconds"], "budget": budget}
 
 
 def plot(points: Sequence[dict[str, Any]], path: Path) -> Path:
@@ -73,7 +108,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m nsrl.baselines.sweep", description=__doc__.split("\n\n")[0])
     parser.add_argument("--methods", default="ppo")
     parser.add_argument("--d-min", default=",".join(f"{d:g}" for d in D_MINS))
-    parser.add_argument("--budget", default="default")
+    parser.add_argument("--budget", default="default",
+                        help="one budget for every method, or METHOD:SPEC entries (as nsrl bench control)")
     parser.add_argument("--episodes", type=int, default=1000)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=Path("runs/fig6-9"))
@@ -84,10 +120,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error(f"--d-min: expected comma-separated numbers, got {args.d_min!r}")
     args.out.mkdir(parents=True, exist_ok=True)
     points = []
+    methods = [m for m in args.methods.split(",") if m]
     try:
-        for method in [m for m in args.methods.split(",") if m]:
+        from nsrl.bench.control import parse_budgets
+
+        budgets = parse_budgets(args.budget, methods)
+        for method in methods:
             for d_min in d_mins:
-                points.append(run_point(method, d_min, args.out, args.budget, args.episodes, args.seed))
+                points.append(run_point(method, d_min, args.out, budgets[method], args.episodes, args.seed))
                 print(json.dumps(points[-1]))
                 (args.out / "sweep.json").write_text(json.dumps(points, indent=2) + "\n")
     except UserInputError as exc:

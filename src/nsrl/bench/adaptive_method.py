@@ -123,7 +123,8 @@ def adaptive(env_name: str, seed: int, run_dir: Path, budget: str, episodes: int
     t0 = time.perf_counter()
     summaries = {split: evaluate(env, machine, split, episodes, seed=EVAL_SEED) for split in ("train", "test")}
     # G and T_G (Fig. 6-5) mean something only for goal-reaching (finite) systems.
-    goal = None if env.infinite else goal_statistics(env, machine, "test", episodes)
+    goals = {split: None if env.infinite else goal_statistics(env, machine, split, episodes)
+             for split in ("train", "test")}
     extra = {
         "learn_seconds": record["learn_seconds"],
         "learn_cpu_seconds": record.get("learn_cpu_seconds"),
@@ -132,7 +133,8 @@ def adaptive(env_name: str, seed: int, run_dir: Path, budget: str, episodes: int
         "eval_seconds": time.perf_counter() - t0,
         "train": summaries["train"].to_dict(),
         "test": summaries["test"].to_dict(),
-        "test_goal": goal,
+        "train_goal": goals["train"],
+        "test_goal": goals["test"],
         "budget": budget,
         "policy": str(run_dir / "policy.json"),
     }

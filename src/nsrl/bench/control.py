@@ -6,7 +6,17 @@ evaluated on the train and test splits over ``episodes`` rollouts. The results g
 ``OUT/results.json`` and ``OUT/results.md`` (rewritten after every run, so a long table can
 be watched and an interrupted one resumed), with the authors' synthesis times of reference
 §5.1 beside ours, and, for Acrobot and Mountain car, the goal error G and time to goal T_G
-of thesis Figure 6-5. State-machine policies also get their plots: the rollout on one train
+of thesis Figure 6-5, and a grouped bar chart of train and test success per benchmark and method
+(``OUT/success_train.png``, ``OUT/success_test.png``, thesis Figures 6-3 and 6-4).
+
+Budgets are per method: ``budget`` is one name for every method (``"default"``) or
+whitespace-separated ``METHOD:SPEC`` entries, e.g. ``"ppo:timesteps=60000,configs=1,seeds=1
+direct-opt:time_cap_s=90 default"`` (a bare entry is the budget of the methods not named).
+The spec ``cached`` learns nothing: it tabulates the finished run already in the run
+directory, whatever budget it was learned with, and skips the benchmark where there is none
+(e.g. ``adaptive:cached`` to show adaptive runs learned elsewhere beside new baselines).
+Each method's run directory is its own cache, so deleting one method's directories and
+rerunning the command retrains that method only. State-machine policies also get their plots: the rollout on one train
 and one test setting (trajectory, thesis Figs. 6-2, 6-6, 6-7, 6-12 to 6-15) and the action
 against time.
 """
@@ -17,7 +27,7 @@ import datetime
 import json
 import platform
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -69,13 +79,61 @@ def check_request(envs: Sequence[str], methods: Sequence[str]) -> None:
         make(name)  # raises EnvError (a UserInputError) for an unknown env
 
 
+#: Budget spec that reuses a finished run of any budget and learns nothing.
+CACHED = "cached"
+
+
+def parse_budgets(budget: str | Mapping[str, str], methods: Sequence[str]) -> dict[str, str]:
+    """Each method's budget from ``"SPEC"`` or ``"METHOD:SPEC ... [SPEC]"`` (or a mapping)."""
+    if isinstance(budget, Mapping):
+        named, fallback = dict(budget), "default"
+    else:
+        named, fallback = {}, None
+        for entry in budget.split():
+            method, sep, spec = entry.partition(":")
+            if not sep:
+                if fallback is not None:
+                    raise UserInputError(f"--budget {budget!r}: two budgets for every method "
+                                         f"({fallback!r} and {entry!r})")
+                fallback = entry
+            elif not method or not spec:
+                raise UserInputError(f"--budget entry {entry!r}: expected METHOD:SPEC")
+            elif method in named:
+                raise UserInputError(f"--budget: two budgets for {method!r}")
+            else:
+                named[method] = spec
+        fallback = fallback or "default"
+    unknown = sorted(set(named) - set(methods))
+    if unknown:
+        raise UserInputError(f"--budget names {', '.join(unknown)}, which --methods does not run")
+    return {m: named.get(m, fallback) for m in methods}
+
+
+def recorded_budget(run_dir: Path) -> str | None:
+    """The budget of the finished run in ``run_dir`` (``learn.json`` with a policy, or a
+    ``result.json`` of the RL baselines), or ``None``."""
+    for name, needs in (("learn.json", "policy.json"), ("result.json", None)):
+        try:
+            record = json.loads((run_dir / name).read_text())
+        except (OSError, ValueError):
+            continue
+        if isinstance(record, dict) and isinstance(record.get("budget"), str) and (
+                needs is None or (run_dir / needs).exists()):
+            return record["budget"]
+    return None
+
+
 def run_control(envs: Sequence[str], seeds: Sequence[int], methods: Sequence[str], out: Path,
-                episodes: int = 1000, budget: str = "default", plots: bool = True,
+                episodes: int = 1000, budget: str | Mapping[str, str] = "default", plots: bool = True,
                 log: Callable[[str], None] = print, command: str = "") -> list[MethodOutcome]:
-    """Learn, evaluate and tabulate every (env, method, seed); returns the outcomes."""
+    """Learn, evaluate and tabulate every (env, method, seed); returns the outcomes.
+
+    ``budget``: see the module docstring (one spec, ``METHOD:SPEC`` entries, or a mapping).
+    """
     if episodes <= 0:
         raise UserInputError(f"--episodes must be positive, got {episodes}")
     check_request(envs, methods)
+    budgets = parse_budgets(budget, methods)
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     outcomes: list[MethodOutcome] = []
@@ -83,16 +141,42 @@ def run_control(envs: Sequence[str], seeds: Sequence[int], methods: Sequence[str
         for method in methods:
             for seed in seeds:
                 run_dir = out / env_name / method / f"seed{seed}"
+                spec = budgets[method]
+                if spec == CACHED:
+                    spec = recorded_budget(run_dir)
+                    if spec is None:
+                        log(f"{env_name} {method} seed {seed}: no finished run in {run_dir} (budget cached), skipped")
+                        continue
                 t0 = time.perf_counter()
-                outcome = METHODS[method](env_name, seed, run_dir, budget, episodes)
+                outcome = METHODS[method](env_name, seed, run_dir, spec, episodes)
                 outcome.extra["bench_seconds"] = time.perf_counter() - t0
+                outcome.extra.setdefault("budget", spec)
                 if plots and (run_dir / "policy.json").exists():
                     outcome.extra["plots"] = [str(p.relative_to(out)) for p in
                                               write_plots(make(env_name), run_dir / "policy.json", run_dir)]
                 outcomes.append(outcome)
                 log(_line(outcome))
-                write_results(out, outcomes, command, time.perf_counter() - started)
+                write_results(out, outcomes, command, time.perf_counter() - started, budgets)
+    if plots and outcomes:
+        for path in write_charts(out, outcomes, envs, methods):
+            log(f"wrote {path}")
     return outcomes
+
+
+def write_charts(out: Path, outcomes: Sequence[MethodOutcome], envs: Sequence[str] | None = None,
+                 methods: Sequence[str] | None = None) -> list[Path]:
+    """Grouped bar charts of train and test success (thesis Figures 6-3, 6-4) into ``out``."""
+    from nsrl.viz.bench_bars import plot_success_bars
+    from nsrl.viz.figures import save_figure
+
+    envs = list(envs or dict.fromkeys(o.env for o in outcomes))
+    methods = list(methods or dict.fromkeys(o.method for o in outcomes))
+    written = []
+    for split, figure in (("train", "6-3"), ("test", "6-4")):
+        fig = plot_success_bars(outcomes, split, envs, methods,
+                                title=f"Success on the {split} distribution (cf. thesis Figure {figure})")
+        written.append(save_figure(fig, out / f"success_{split}.png"))
+    return written
 
 
 def _line(o: MethodOutcome) -> str:
@@ -139,7 +223,8 @@ def _fmt(value: Any, digits: int = 3) -> str:
     return str(value)
 
 
-def results_markdown(outcomes: Sequence[MethodOutcome], command: str, total_seconds: float) -> str:
+def results_markdown(outcomes: Sequence[MethodOutcome], command: str, total_seconds: float,
+                     budgets: Mapping[str, str] | None = None) -> str:
     """The Markdown results table (plus G / T_G for the goal benchmarks)."""
     lines = [
         "# Control benchmarks",
@@ -151,33 +236,44 @@ def results_markdown(outcomes: Sequence[MethodOutcome], command: str, total_seco
         f"(learning {sum(o.extra.get('learn_seconds', o.wall_s) for o in outcomes):.0f} s, "
         "counting cached runs at their original learning time).",
         "",
-        "| benchmark | method | seed | train success | test success | learn s (wall) | learn CPU s | iterations "
-        "| authors' s (§5.1) | cached |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    if budgets:
+        lines += ["Budgets: " + "; ".join(f"{m} `{b}`" for m, b in budgets.items())
+                  + " (`cached`: the finished run found in the run directory, at the budget it records).", ""]
+    lines += [
+        "| benchmark | method | seed | budget | train success | test success | learn s (wall) | learn CPU s "
+        "| iterations | authors' s (§5.1) | cached |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for o in outcomes:
         lines.append(
-            f"| {o.env} | {o.method} | {o.seed} | {o.train_success:.3f} | {o.test_success:.3f} | "
+            f"| {o.env} | {o.method} | {o.seed} | `{o.extra.get('budget', '–')}` | {o.train_success:.3f} | "
+            f"{o.test_success:.3f} | "
             f"{o.extra.get('learn_seconds', o.wall_s):.1f} | {_fmt(o.extra.get('learn_cpu_seconds'), 1)} | "
             f"{_fmt(o.extra.get('iterations'))} | "
             f"{AUTHORS_SECONDS.get(o.env, '–')} | {'yes' if o.cached else 'no'} |")
     goal_rows = [o for o in outcomes if o.env in GOAL_BENCHMARKS and o.extra.get("test_goal")]
     if goal_rows:
         lines += ["", "Goal error G (mean final goal error) and time to goal T_G (mean seconds, over the "
-                  "rollouts that reached the goal) on the test split (thesis Fig. 6-5):", "",
-                  "| benchmark | method | seed | G | T_G (s) | reached |", "|---|---|---|---|---|---|"]
+                  "rollouts that reached the goal; nan: none did) on the train and test splits "
+                  "(thesis Fig. 6-5):", "",
+                  "| benchmark | method | seed | train G | train T_G (s) | train reached | test G | test T_G (s) "
+                  "| test reached |", "|---|---|---|---|---|---|---|---|---|"]
         for o in goal_rows:
-            g = o.extra["test_goal"]
-            lines.append(f"| {o.env} | {o.method} | {o.seed} | {_fmt(g['G'], 4)} | {_fmt(g['T_G'], 1)} | "
-                         f"{_fmt(g['reached'])} |")
+            cells = []
+            for split in ("train", "test"):
+                g = o.extra.get(f"{split}_goal") or {}
+                cells += [_fmt(g.get("G"), 4), _fmt(g.get("T_G"), 1), _fmt(g.get("reached"))]
+            lines.append(f"| {o.env} | {o.method} | {o.seed} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
-def write_results(out: Path, outcomes: Sequence[MethodOutcome], command: str, total_seconds: float) -> None:
+def write_results(out: Path, outcomes: Sequence[MethodOutcome], command: str, total_seconds: float,
+                  budgets: Mapping[str, str] | None = None) -> None:
     """Write ``results.json`` and ``results.md`` into ``out``."""
     meta = {"command": command, "date": datetime.date.today().isoformat(),
             "machine": f"{platform.machine()}, Python {platform.python_version()}, JAX {jax.__version__}",
-            "total_seconds": total_seconds, "authors_seconds": AUTHORS_SECONDS}
+            "total_seconds": total_seconds, "authors_seconds": AUTHORS_SECONDS, "budgets": dict(budgets or {})}
     (out / "results.json").write_text(json.dumps({"meta": meta, "results": [o.to_dict() for o in outcomes]},
                                                  indent=2, default=float) + "\n")
-    (out / "results.md").write_text(results_markdown(outcomes, command, total_seconds))
+    (out / "results.md").write_text(results_markdown(outcomes, command, total_seconds, budgets))
