@@ -20,7 +20,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--methods", nargs="+", default=["adaptive"], metavar="METHOD",
                    help="learning methods from the method registry (default: adaptive)")
     c.add_argument("--episodes", type=int, default=1000, help="rollouts per split (default: %(default)s)")
-    c.add_argument("--budget", default="default", help="learning budget: default or smoke (tiny, for tests)")
+    c.add_argument("--budget", default="default",
+                   help="learning budget: one spec for every method (default, or smoke: tiny, for tests) or "
+                        "space-separated METHOD:SPEC entries, e.g. 'ppo:timesteps=60000,configs=1,seeds=1 "
+                        "direct-opt:time_cap_s=90 adaptive:cached' (cached: tabulate the finished run already "
+                        "in OUT, learn nothing)")
     c.add_argument("--out", required=True, help="output directory (run dirs, results.md, results.json)")
     c.add_argument("--no-plots", action="store_true")
     c.set_defaults(func=run)
