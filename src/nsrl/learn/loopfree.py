@@ -87,6 +87,30 @@ def plan_cost(env: Env, plan: Plan, params: Params, init_state: jax.Array,
     return PlanCost(safety, env.goal_error(state, params), time, objective)
 
 
+def base_step_cost(env: Env, plan: Plan, params: Params, init_state: jax.Array, steps_per_segment: int,
+                   horizon: int) -> PlanCost:
+    """The plan's cost executed at the base step, as :func:`replay_plan` runs it (no features)."""
+    seg_steps = segment_steps(plan, env, steps_per_segment)
+    bounds = jnp.cumsum(seg_steps)
+    actions = plan_actions(plan)
+
+    def step(carry, t):
+        state, safety, objective, done, taken = carry
+        seg = jnp.minimum(jnp.searchsorted(bounds, t, side="right"), seg_steps.shape[0] - 1)
+        active = (~done) & (t < bounds[-1])
+        state = jnp.where(active, env.step(state, actions[seg], params), state)
+        safety = safety + jnp.where(active, env.safety_error(state, params), 0.0)
+        objective = objective + jnp.where(active, env.objective(state, params), 0.0)
+        taken = taken + active.astype(jnp.int32)
+        done = done | (active & (env.goal_error(state, params) < 0.01))
+        return (state, safety, objective, done, taken), None
+
+    zero = jnp.zeros((), init_state.dtype)
+    carry0 = (init_state, zero, zero, jnp.asarray(False), jnp.asarray(0, jnp.int32))
+    (state, safety, objective, _, taken), _ = jax.lax.scan(step, carry0, jnp.arange(horizon))
+    return PlanCost(safety, env.goal_error(state, params), taken * env.dt, objective)
+
+
 class Replay(NamedTuple):
     """A plan executed at the base step. ``features[t]`` is read before step t."""
 

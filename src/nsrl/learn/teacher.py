@@ -13,6 +13,13 @@ where d is an L2 distance between loop-free policy parameters. All teachers and 
 restarts are optimized at once (``vmap``) with Adam; each restart starts from the best of
 several random plans by exact cost (screening, reference §2.9), from the student's
 reference traces, or from the previous iteration's teacher.
+
+Each state's plan is then chosen among its optimized restarts by the same objective with
+L measured at the base step, the step the student will run at (a plan that is safe at its
+own coarse steps can collide at the base step, reference §2.9), each restart also tried
+with its "wiggles" removed: segments of a few base steps that alternate direction in place.
+No switching condition can reproduce a wiggle, and students fitted to wiggling teachers
+chatter; a wiggle left in a plan costs a small penalty in the selection.
 """
 
 from __future__ import annotations
@@ -26,7 +33,7 @@ import jax.numpy as jnp
 import optax
 
 from nsrl.envs.base import Env, Params
-from nsrl.learn.loopfree import Plan, plan_actions, plan_cost, plan_step_sizes
+from nsrl.learn.loopfree import Plan, base_step_cost, plan_actions, plan_cost, plan_step_sizes, segment_steps
 
 
 @dataclass(frozen=True)
@@ -38,6 +45,14 @@ class TeacherConfig:
     iterations: int = 120  #: Adam steps
     learning_rate: float = 0.1
     lam: float = 100.0  #: λ of thesis eq. 5.4/5.9 (§6.3 uses 100)
+    #: pick each state's plan among its optimized restarts by the objective with L measured
+    #: at the base step (what the student will execute) rather than at the plan's own steps
+    select_at_base_step: bool = True
+    #: with ``select_at_base_step``: segments shorter than this many base steps are "wiggles"
+    #: no guard can reproduce; each restart is also tried with them removed, and each wiggle
+    #: left in a plan costs ``wiggle_cost`` (in units of L) in the selection
+    min_segment_steps: int = 5
+    wiggle_cost: float = 0.01
 
 
 class References(NamedTuple):
@@ -162,6 +177,31 @@ def optimize_teachers(env: Env, params: Params, inits: jax.Array, warm: Plan, wa
     plans, objs = jax.vmap(  # over K
         lambda starts_k, p, x, r: jax.vmap(lambda s: optimize_one(s, p, x, r))(starts_k)
     )(starts, params, inits, refs)
+    if config.select_at_base_step:
+        horizon = int(round(segments * steps_per_segment * env.max_dt / env.dt))
+
+        def base_objective(plan, p, x, r):
+            loss = base_step_cost(env, plan, p, x, steps_per_segment, horizon).task_loss(time_weight)
+            logp = log_student_likelihood(
+                plan_actions(plan), steps_per_segment * plan_step_sizes(plan, env.max_dt), r.actions,
+                r.durations, r.log_weight, steps_per_segment * env.max_dt)
+            return config.lam * loss - logp
+
+        def wiggles(plan):
+            steps = segment_steps(plan, env, steps_per_segment)
+            return (steps > 0) & (steps < config.min_segment_steps)
+
+        def without_wiggles(plan):
+            return Plan(plan.u, jnp.where(wiggles(plan), -30.0, plan.z))
+
+        def selection_objective(plan, p, x, r):
+            return base_objective(plan, p, x, r) + config.lam * config.wiggle_cost * jnp.sum(wiggles(plan))
+
+        cleaned = jax.vmap(jax.vmap(without_wiggles))(plans)
+        plans = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b], axis=1), plans, cleaned)
+        base_objs = jax.vmap(lambda pl_k, p, x, r: jax.vmap(lambda pl: selection_objective(pl, p, x, r))(pl_k))(
+            plans, params, inits, refs)
+        objs = jnp.where(jnp.isfinite(base_objs), base_objs, jnp.inf)
     best = jnp.argmin(objs, axis=1)
     chosen = jax.tree_util.tree_map(lambda a: a[jnp.arange(k), best], plans)
     _, losses = jax.vmap(cost_fn)(chosen, params, inits, refs)
