@@ -51,17 +51,26 @@ def _simulate(model, tables, point, names, noise, disturbance, bounds, check_goa
 
 
 def test_random_machines_are_verified_soundly(toy):
+    _check_random_machines(toy, "box", CASES, 20240611, minimum=20)
+
+
+def test_random_machines_are_verified_soundly_with_the_affine_enclosure(toy):
+    """The same end-to-end check with zonotope proofs (nsrl.verify.affine)."""
+    _check_random_machines(toy, "affine", 100, 20261215, minimum=10)
+
+
+def _check_random_machines(toy, enclosure: str, cases: int, seed: int, minimum: int) -> None:
     env, model = toy
-    rng = random.Random(20240611)
+    rng = random.Random(seed)
     verdict_counts = {SAFE: 0, SAFE_TO_BOUND: 0, UNSAFE: 0, "unknown": 0}
     counterexamples = 0
-    for case in range(CASES):
+    for case in range(cases):
         machine = random_machine(rng)
         delta = rng.choice((0.0, 0.0, 0.02, 0.1))
         disturbance = rng.choice((0.0, 0.0, 0.2))
         check_goal = rng.random() < 0.7
         config = VerifyConfig(perturbation=Perturbation(delta, disturbance), max_switches=rng.choice((3, 6)),
-                              check_goal=check_goal, seed=case, **FAST)
+                              check_goal=check_goal, seed=case, enclosure=enclosure, **FAST)
         root = Box.from_ranges(box_ranges(rng))
         report = verify(machine, env, init_box=root, config=config)
         b = report.settings["bounds"]
@@ -93,9 +102,9 @@ def test_random_machines_are_verified_soundly(toy):
                                       adversary=lambda t, m: (strategy.noise[m], strategy.disturbance[m]))
                     assert trace.violation != NONE, f"case {case}: refuted box, but {point} survives its adversary"
     # The random cases must exercise every verdict, or this test proves little.
-    assert verdict_counts[SAFE] + verdict_counts[SAFE_TO_BOUND] > 20, verdict_counts
-    assert verdict_counts[UNSAFE] > 20, verdict_counts
-    assert counterexamples > 20
+    assert verdict_counts[SAFE] + verdict_counts[SAFE_TO_BOUND] > minimum, verdict_counts
+    assert verdict_counts[UNSAFE] > minimum, verdict_counts
+    assert counterexamples > minimum
     print(verdict_counts, counterexamples)
 
 

@@ -111,3 +111,15 @@ def test_bad_threshold_edits_are_one_line_errors(edit, message, capsys):
     assert main(["verify", CAR, "--set-threshold", edit]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and message in err
+
+
+def test_affine_enclosure_rejects_affine_mode_actions(tmp_path, capsys):
+    from dataclasses import replace
+
+    machine = StateMachine.load(PENDULUM)
+    modes = (replace(machine.modes[0], weights=((0.5, 0.0),)),) + tuple(machine.modes[1:])
+    path = tmp_path / "affine_modes.json"
+    path.write_text(replace(machine, modes=modes).to_json())
+    assert main(["verify", str(path), "--enclosure", "affine", "--time-limit", "5"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "constant mode actions" in err

@@ -45,6 +45,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--time-limit", type=float, default=600.0, metavar="S",
                    help="wall-clock budget in seconds; what is left is undecided (default: %(default)s)")
     p.add_argument("--jobs", type=int, default=1, help="worker processes (default: %(default)s)")
+    p.add_argument("--enclosure", choices=("box", "affine"), default="box",
+                   help="set representation of the proofs: interval boxes, or zonotopes (first-order mean-value "
+                        "form; for long oscillating horizons, constant mode actions only; default: %(default)s)")
     p.add_argument("--max-depth", type=int, default=30, help="bisections of the initial box (default: %(default)s)")
     p.add_argument("--counterexamples", type=int, default=5, help="how many to replay and report")
     p.add_argument("--seed", type=int, default=0)
@@ -117,7 +120,8 @@ def run(args: argparse.Namespace) -> int:
         raise UserInputError(f"--counterexamples must be ≥ 0, got {args.counterexamples}")
     config = VerifyConfig(perturbation=perturbation, max_switches=args.max_switches, max_steps=args.max_steps,
                           check_goal=not args.collision_only, time_limit=args.time_limit, jobs=args.jobs,
-                          max_depth=args.max_depth, max_counterexamples=args.counterexamples, seed=args.seed)
+                          max_depth=args.max_depth, enclosure=args.enclosure,
+                          max_counterexamples=args.counterexamples, seed=args.seed)
     if args.plot:
         _check_writable(args.plot)
     if args.json:

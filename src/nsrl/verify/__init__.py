@@ -9,7 +9,8 @@ boxes are refuted under a fixed adversary) or *unknown*, with the volume fractio
 Pieces, bottom up: :mod:`~nsrl.verify.numbers` (float / NumPy / Arb back-ends),
 :mod:`~nsrl.verify.models` (each environment restated over a number type),
 :mod:`~nsrl.verify.guards` (switching over enclosures), :mod:`~nsrl.verify.reach`
-(interval reachability: may- and must-analysis), :mod:`~nsrl.verify.falsify` (adversarial
+(interval reachability: may- and must-analysis), :mod:`~nsrl.verify.affine` (zonotope
+proofs for long oscillating horizons, ``enclosure="affine"``), :mod:`~nsrl.verify.falsify` (adversarial
 simulation), :mod:`~nsrl.verify.replay` (counterexamples), :mod:`~nsrl.verify.search` (the
 box-splitting driver) and :mod:`~nsrl.verify.report`. The δ-perturbation and the property
 are defined in :mod:`~nsrl.verify.config`.

@@ -36,6 +36,7 @@ import numpy as np
 from nsrl.envs.base import Env
 from nsrl.programs.statemachine import StateMachine
 from nsrl.verify.config import Bounds, Perturbation, VerifyInputError
+from nsrl.verify.affine import AffinePropagator
 from nsrl.verify.falsify import Candidate, Falsifier, sample_points
 from nsrl.verify.guards import Tables
 from nsrl.verify.models import model_for
@@ -64,6 +65,8 @@ class VerifyConfig:
     jobs: int = 1
     max_depth: int = 30
     split: str = "trial"
+    #: enclosure of the proofs: "box" (intervals) or "affine" (zonotopes, :mod:`nsrl.verify.affine`)
+    enclosure: str = "box"
     #: falsification effort: random points per box, mixed adversaries per point, fixed
     #: adversaries tried per box, and the wider search over the whole initial box
     box_points: int = 4
@@ -83,6 +86,8 @@ class VerifyConfig:
             raise VerifyInputError(f"jobs must be a positive integer, got {self.jobs!r}")
         if self.split not in ("trial", "widest"):
             raise VerifyInputError(f"split must be 'trial' or 'widest', got {self.split!r}")
+        if self.enclosure not in ("box", "affine"):
+            raise VerifyInputError(f"enclosure must be 'box' or 'affine', got {self.enclosure!r}")
         if not isinstance(self.max_depth, int) or self.max_depth < 0:
             raise VerifyInputError(f"max_depth must be a non-negative integer, got {self.max_depth!r}")
 
@@ -153,7 +158,8 @@ class _Worker:
         self.config = config
         self.root = root
         self.bounds = _bounds(config, env_name)
-        self.propagator = Propagator(self.model, self.tables, config.perturbation, self.bounds,
+        propagator = AffinePropagator if config.enclosure == "affine" else Propagator
+        self.propagator = propagator(self.model, self.tables, config.perturbation, self.bounds,
                                      config.check_goal, config.limits)
         self.falsifier = Falsifier(self.model, self.tables, config.perturbation, self.bounds, root.names,
                                    config.check_goal, seed=config.seed + 1)
@@ -361,6 +367,9 @@ def verify(machine: StateMachine, env: Env, split: Any = "test", init_box: Box |
     check_box(root, model)
     bounds = _bounds(config, env.name)
     tables = Tables.from_machine(machine)
+    if config.enclosure == "affine" and tables.reads_features_in_actions():
+        raise VerifyInputError("the affine enclosure needs constant mode actions; this policy has affine ones "
+                               "(use the box enclosure)")
 
     # 1. A wider falsification over the whole box ranks the adversaries.
     t0 = time.perf_counter()
@@ -461,6 +470,7 @@ def verify(machine: StateMachine, env: Env, split: Any = "test", init_box: Box |
         "time_limit": config.time_limit,
         "jobs": config.jobs,
         "split": config.split,
+        "enclosure": config.enclosure,
         "max_depth": config.max_depth,
         "seed": config.seed,
         "profile_dims": list(model.param_names),
