@@ -1,4 +1,4 @@
-"""``nsrl bench control``: learn and evaluate the control benchmarks, write a results table."""
+"""``nsrl bench control`` and ``nsrl bench comm``: learn, evaluate, write results tables and plots."""
 
 from __future__ import annotations
 
@@ -29,6 +29,33 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--no-plots", action="store_true")
     c.set_defaults(func=run)
 
+    m = which.add_parser("comm", help="the multi-agent communication baselines of thesis Figure 7-2")
+    m.add_argument("--tasks", nargs="+", default=None, metavar="TASK",
+                   help="multi-agent tasks, space- or comma-separated (default: random-cross, random-grid, "
+                        "unlabeled-goals)")
+    m.add_argument("--methods", nargs="+", default=None, metavar="METHOD",
+                   help="methods from the communication-method registry (default: tf-full, hard-attn, dist, no-comm)")
+    m.add_argument("--episodes", nargs="+", default=[], metavar="SPEC",
+                   help="training budgets: N, TASK=N or TASK/METHOD=N, several budgets comma-separated "
+                        "(default: the task's, 10000; dist as the original)")
+    m.add_argument("--budget", default="default", help="default, or smoke (4 training episodes, 2 test "
+                                                       "episodes per setting; for tests)")
+    m.add_argument("--eval-episodes", type=int, help="test episodes per setting (default: the task's: 20, "
+                                                     "unlabeled goals 100)")
+    m.add_argument("--eval-seed", type=int, default=0, help="seed of the test episodes (default: %(default)s)")
+    m.add_argument("--train-seed", type=int, help="training seed of every task (default: the original's, "
+                                                  "2 / 5 / 2)")
+    m.add_argument("--out", required=True, help="output directory (models, results.md, results.json, plots)")
+    m.add_argument("--reevaluate", action="store_true", help="evaluate again even where a saved evaluation "
+                                                             "of the same model exists")
+    m.add_argument("--no-plots", action="store_true")
+    m.add_argument("--progress", action="store_true", help="progress bars while training")
+    m.set_defaults(func=run_comm_table)
+
+
+def _command() -> str:
+    return "nsrl " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["bench"] else ""
+
 
 def run(args: argparse.Namespace) -> int:
     from nsrl.bench.control import BENCHMARKS, parse_list, run_control
@@ -41,9 +68,25 @@ def run(args: argparse.Namespace) -> int:
     if not seeds:
         raise CLIError("--seeds: no seed given")
     methods = parse_list(args.methods)
-    command = "nsrl " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["bench"] else ""
+    command = _command()
     out = Path(args.out)
     run_control(envs, seeds, methods, out, episodes=args.episodes, budget=args.budget,
                 plots=not args.no_plots, command=command)
+    print(f"wrote {out / 'results.md'} and {out / 'results.json'}")
+    return 0
+
+
+def run_comm_table(args: argparse.Namespace) -> int:
+    from nsrl.bench.comm import METHODS, BudgetSpec, default_tasks, run_comm
+    from nsrl.bench.control import parse_list
+
+    tasks = parse_list(args.tasks) or default_tasks()
+    methods = parse_list(args.methods) or list(METHODS)
+    budgets = BudgetSpec(args.episodes, args.budget)  # entries keep their commas (several budgets)
+    seeds = None if args.train_seed is None else dict.fromkeys(tasks, args.train_seed)
+    out = Path(args.out)
+    run_comm(tasks, methods, out, budgets, eval_episodes=args.eval_episodes, eval_seed=args.eval_seed,
+             train_seeds=seeds, plots=not args.no_plots, progress=args.progress,
+             reevaluate=args.reevaluate, command=_command())
     print(f"wrote {out / 'results.md'} and {out / 'results.json'}")
     return 0
