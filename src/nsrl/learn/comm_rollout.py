@@ -4,11 +4,14 @@ One step (thesis §7.2): every agent observes (``env.observe``), the mask functi
 whom it listens to, the transformer computes messages and actions, the environment moves
 and the per-step loss ``L_t`` is charged at the new state. Everything is one
 ``lax.scan`` over the horizon, so episodes ``vmap`` over keys and ``grad`` flows through
-the simulator (backpropagation through time, reference §4).
+the simulator (backpropagation through time, reference §4). The observation noise and the
+dropout masks of all steps are drawn before the scan, and each step is rematerialised in
+the backward pass (see :func:`run_episode`).
 """
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -44,20 +47,36 @@ def run_episode(model: CommTransformer, env: MultiAgentEnv, mask_fn: MaskFn, par
     if bptt not in ("episode", "step"):
         raise ValueError(f"bptt must be 'episode' or 'step', got {bptt!r}")
 
-    def step(state: Array, step_key: Array) -> tuple[Array, tuple]:
+    count = params["agent_mask"].shape[0]
+    # Step t uses the keys split(split(key, T)[t], 4) for observation noise, links, the mask
+    # and dropout. The noise and the dropout masks of all steps are drawn here at once
+    # (vmap over the steps): the same numbers as drawing them step by step, but outside the
+    # loop, so the rematerialised step below does not draw them again.
+    step_keys = jax.vmap(lambda k: jax.random.split(k, 4))(jax.random.split(key, env.horizon))
+    noise = (jax.vmap(lambda k: env.observation_noise(k, count))(step_keys[:, 0])
+             if env.noise_std > 0 else None)
+    dropout = jax.vmap(lambda k: model.dropout_masks(k, count))(step_keys[:, 3]) if train else None
+
+    # Rematerialised: the backward pass recomputes each step from its state instead of
+    # storing its (N, N, d) intermediate arrays for all T steps; moving those through memory
+    # cost more than recomputing them (1.3-1.5x faster gradients on random-cross). With the
+    # randomness drawn outside, the recomputation is cheap and gives the same values.
+    @functools.partial(jax.checkpoint, prevent_cse=False)
+    def step(state: Array, inputs: tuple) -> tuple[Array, tuple]:
+        keys, step_noise, step_dropout = inputs
         if bptt == "step":
             state = jax.lax.stop_gradient(state)
-        k_obs, k_links, k_mask, k_dropout = jax.random.split(step_key, 4)
-        obs = env.observe(k_obs, state, params)
+        k_obs, k_links, k_mask = keys[0], keys[1], keys[2]
+        obs = env.observe(k_obs, state, params, noise=step_noise)
         links = env.links(k_links, params)
         mask = mask_fn(k_mask, state, obs, params, links)
-        action, attention = model(obs.node, obs.edge, mask, key=k_dropout if train else None)
+        action, attention = model(obs.node, obs.edge, mask, dropout=step_dropout)
         next_state = env.step(state, action, params)
         components = env.loss_components(state, action, next_state, params)
         in_degree, out_degree = communication_degrees(attention, params["agent_mask"])
         return next_state, (components, in_degree, out_degree)
 
     _, (components, in_degree, out_degree) = jax.lax.scan(
-        step, env.init(params), jax.random.split(key, env.horizon))
+        step, env.init(params), (step_keys, noise, dropout))
     totals = {name: jnp.sum(values) for name, values in components.items()}
     return EpisodeStats(sum(totals.values()), totals, jnp.mean(in_degree), jnp.mean(out_degree))

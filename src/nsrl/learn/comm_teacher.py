@@ -16,7 +16,9 @@ averaged before the step; without it, the ``batch_size`` episodes are simulated 
 side with ``vmap`` in the task's ``max_agents`` slots. Both train on the same episodes
 (same starts, goals and groups); only the draws of the observation noise and dropout
 differ; on random-cross the compacted updates ran 2.35× as many episodes per second
-(BENCHMARKS.md). The same machinery trains the ``dist`` and ``no-comm`` baselines from scratch,
+(BENCHMARKS.md). Episodes are simulated by :func:`~nsrl.learn.comm_rollout.run_episode`,
+which draws the randomness of all steps before its loop and rematerialises every step in
+the backward pass (faster again, same gradients). The same machinery trains the ``dist`` and ``no-comm`` baselines from scratch,
 with their masks in place during training.
 
 Randomness: update ``u`` uses ``fold_in(key(seed + 1), u)`` (the model is initialised
@@ -47,6 +49,10 @@ from nsrl.learn.comm_rollout import run_episode
 from nsrl.models.transformer import CommTransformer, TransformerConfig
 
 Array = jax.Array
+#: XLA options of the per-agent-count gradient functions: optimisation level 1 compiles them
+#: about a quarter faster than the default level 3 and they run as fast (BENCHMARKS.md); set
+#: per function, not process-wide
+GRAD_COMPILER_OPTIONS = {"xla_backend_optimization_level": 1}
 
 
 @dataclass(frozen=True)
@@ -280,7 +286,8 @@ def _make_compact_update(env: MultiAgentEnv, mask: BaselineMask, learning_rate: 
             params = env.compact_params(env.sample_params(k_params), count)
             return run_episode(model, env, mask, params, k_episode, train=True).loss
 
-        @eqx.filter_jit
+        # every leaf of the model is an array, so plain jax.jit applies and takes compiler options
+        @functools.partial(jax.jit, compiler_options=GRAD_COMPILER_OPTIONS)
         def grad(model: CommTransformer, key: Array, index: Array) -> tuple[Array, Any]:
             return eqx.filter_value_and_grad(episode_loss)(model, jax.random.split(key, batch_size)[index])
         return grad

@@ -65,10 +65,10 @@ def _xavier_linear(key: Array, in_dim: int, out_dim: int, fan_out: int) -> eqx.n
     return eqx.tree_at(lambda m: (m.weight, m.bias), layer, (weight, jnp.zeros(out_dim)))
 
 
-def _dropout(x: Array, rate: float, key: Array | None) -> Array:
-    if key is None or rate == 0.0:
+def _dropout(x: Array, rate: float, keep: Array | None) -> Array:
+    """Inverted dropout with the keep mask ``keep`` (None: no dropout)."""
+    if keep is None:
         return x
-    keep = jax.random.bernoulli(key, 1.0 - rate, x.shape)
     return jnp.where(keep, x / (1.0 - rate), 0.0)
 
 
@@ -112,10 +112,27 @@ class AttentionRound(eqx.Module):
             logits = logits + query @ _linear_rows(self.node_key, embedding).T
         return logits / math.sqrt(query.shape[-1])
 
+    def dropout_masks(self, key: Array, count: int) -> tuple[Array, ...] | None:
+        """Keep masks of the four dropout sites (attention weights, message, inside and after
+        the feed-forward block) for ``count`` agents; None without dropout."""
+        if self.dropout == 0.0:
+            return None
+        dim, ff_dim = self.ff1.in_features, self.ff1.out_features
+        shapes = ((count, count), (count, dim), (count, ff_dim), (count, dim))
+        return tuple(jax.random.bernoulli(k, 1.0 - self.dropout, shape)
+                     for k, shape in zip(jax.random.split(key, 4), shapes))
+
     def __call__(self, embedding: Array, inputs: Array, edge_keys: Array, edge_values: Array,
-                 mask: AttentionMask, round_index: int, key: Array | None) -> tuple[Array, Array]:
-        """``(outputs (N, d), attention (N, N))`` of this round."""
-        keys = (None,) * 4 if key is None else tuple(jax.random.split(key, 4))
+                 mask: AttentionMask, round_index: int, key: Array | None,
+                 keep: tuple[Array, ...] | None = None) -> tuple[Array, Array]:
+        """``(outputs (N, d), attention (N, N))`` of this round.
+
+        Dropout uses the masks ``keep`` if given, else draws them from ``key`` (none if both
+        are None).
+        """
+        if keep is None and key is not None:
+            keep = self.dropout_masks(key, embedding.shape[0])
+        keys = (None,) * 4 if keep is None else keep
         scores = self.scores(embedding, edge_keys)
         selected = mask.select(scores, round_index)
         # thesis eq. 3.2 over the selected senders only (= eq. 3.5 renormalisation)
@@ -156,22 +173,35 @@ class CommTransformer(eqx.Module):
             for r in range(config.rounds)
         )
 
-    def __call__(self, node: Array, edge: Array, mask: AttentionMask, *,
-                 key: Array | None = None) -> tuple[Array, Array]:
+    def dropout_masks(self, key: Array, count: int) -> tuple[tuple[Array, ...] | None, ...]:
+        """The dropout keep masks that ``model(..., key=key)`` uses for ``count`` agents.
+
+        Drawing them in advance (``vmap`` over the steps of an episode) and passing them as
+        ``dropout=`` gives the same actions as passing ``key``, without random-number
+        generation inside a rollout's loop over time.
+        """
+        round_keys = jax.random.split(key, len(self.rounds))
+        return tuple(layer.dropout_masks(k, count) for layer, k in zip(self.rounds, round_keys))
+
+    def __call__(self, node: Array, edge: Array, mask: AttentionMask, *, key: Array | None = None,
+                 dropout: tuple[tuple[Array, ...] | None, ...] | None = None) -> tuple[Array, Array]:
         """Actions ``(N, out_dim)`` and attention weights ``(rounds, N, N)``.
 
         ``node`` is ``(N, node_dim)``, ``edge`` is ``(N, N, edge_dim)`` with ``edge[i, j]``
-        agent i's observation of agent j. ``key`` turns on dropout (training mode); without
-        it the model is deterministic (evaluation mode).
+        agent i's observation of agent j. ``key`` turns on dropout (training mode), or
+        ``dropout`` gives its masks drawn in advance (:meth:`dropout_masks`); without either
+        the model is deterministic (evaluation mode).
         """
         embedding = jax.nn.relu(_linear_rows(self.node_embed, node))
         edge_keys = jax.nn.relu(_linear_rows(self.edge_key, edge))
         edge_values = jax.nn.relu(_linear_rows(self.edge_value, edge))
-        round_keys = (None,) * len(self.rounds) if key is None else jax.random.split(key, len(self.rounds))
+        if dropout is None and key is not None:
+            dropout = self.dropout_masks(key, node.shape[0])
+        keeps = (None,) * len(self.rounds) if dropout is None else dropout
         hidden = embedding
         attentions = []
-        for r, (layer, round_key) in enumerate(zip(self.rounds, round_keys)):
-            hidden, attention = layer(embedding, hidden, edge_keys, edge_values, mask, r, round_key)
+        for r, (layer, keep) in enumerate(zip(self.rounds, keeps)):
+            hidden, attention = layer(embedding, hidden, edge_keys, edge_values, mask, r, None, keep)
             attentions.append(attention)
         return _linear_rows(self.output, hidden), jnp.stack(attentions)
 

@@ -153,12 +153,21 @@ class MultiAgentEnv(abc.ABC):
     def node_observation(self, state: Array, params: Params) -> Array:
         """Each agent's observation of itself, shape ``(N, node_dim)``."""
 
-    def observe(self, key: Array, state: Array, params: Params) -> Observation:
-        """Node observations and relational observations ``o_ij = x_j − x_i + ε``."""
+    def observe(self, key: Array, state: Array, params: Params, noise: Array | None = None) -> Observation:
+        """Node observations and relational observations ``o_ij = x_j − x_i + ε``.
+
+        ``noise`` is ε drawn in advance with :meth:`observation_noise` from the same
+        ``key`` (then ``key`` is not used): rollouts draw the noise of all steps at once,
+        outside their loop over time, and get the same observations.
+        """
         relative = state[None, :, :] - state[:, None, :]
         if self.noise_std > 0:
-            relative = relative + self.noise_std * jax.random.normal(key, relative.shape, relative.dtype)
+            relative = relative + (self.observation_noise(key, state.shape[0]) if noise is None else noise)
         return Observation(self.node_observation(state, params), relative)
+
+    def observation_noise(self, key: Array, count: int) -> Array:
+        """The noise ε of :meth:`observe` for ``count`` agent slots, shape ``(count, count, 2)``."""
+        return self.noise_std * jax.random.normal(key, (count, count, 2), jnp.result_type(float))
 
     def links(self, key: Array, params: Params) -> Array:
         """Usable links at one step: ``links[i, j]`` = receiver i can hear sender j."""
