@@ -22,7 +22,7 @@ from flint import arb
 from verify_toy import box_ranges, install, random_machine, random_perturbation_sequence
 
 from nsrl.programs.statemachine import StateMachine
-from nsrl.verify import SAFE, Box, Perturbation, VerifyConfig, verify
+from nsrl.verify import SAFE, Box, Perturbation
 from nsrl.verify.affine import DUAL, AffinePropagator, Dual, Zonotope, hull_zonotopes, zonotope_of_box
 from nsrl.verify.config import Bounds
 from nsrl.verify.guards import Tables
@@ -212,18 +212,26 @@ def test_affine_prover_alone_never_proves_a_box_some_adversary_breaks():
     assert proved > 30, proved
 
 
-def test_affine_enclosure_proves_the_pendulum_swing_up_where_boxes_cannot():
-    from nsrl.envs import make
+def test_affine_enclosure_proves_the_pendulum_swing_up_where_boxes_cannot(tmp_path, capsys):
+    import json
 
-    env, model = make("pendulum"), model_for("pendulum")
+    from nsrl.cli import main
+
+    model = model_for("pendulum")
     machine = StateMachine.load("examples/policies/pendulum_authors.json")
     box = Box.from_ranges({"mass": (2.0, 2.0), "theta0": (3.141, 3.143), "theta_dot0": (-0.001, 0.001)})
     tables = Tables.from_machine(machine)
     bounds = Bounds(100, 10000, 200, model.dt)
     assert Propagator(model, tables, Perturbation(), bounds).run(box).status != PROVED
-    config = VerifyConfig(enclosure="affine", time_limit=30.0, max_depth=2, root_points=4, max_counterexamples=0)
-    report = verify(machine, env, init_box=box, config=config)
-    assert report.fraction(SAFE) == 1.0, report.to_text()
+    out = tmp_path / "r.json"
+    rc = main(["verify", "examples/policies/pendulum_authors.json", "--param", "mass=2:2", "--box",
+               "theta0=3.141:3.143", "--box", "theta_dot0=-0.001:0.001", "--enclosure", "affine",
+               "--time-limit", "30", "--max-depth", "2", "--counterexamples", "0", "--quiet", "--json", str(out)])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "safe with goal 100.0%" in text and "affine enclosure" in text, text
+    report = json.loads(out.read_text())
+    assert report["settings"]["enclosure"] == "affine" and report["answer"] == SAFE
     rng = random.Random(0)
     for _ in range(20):
         point = tuple(rng.uniform(lo, hi) for lo, hi in zip(box.low, box.high))

@@ -154,7 +154,8 @@ class VerificationReport:
                              f"of its range, refuted for {100 * self.measure_fully(name, 'refuted'):.1f}%")
         st = self.stats
         lines.append(f"  boxes: {st.get('boxes_final', len(self.boxes))} final, {st.get('boxes_processed', 0)} "
-                     f"processed, max depth {st.get('max_depth', 0)}; {st.get('jobs', 1)} job(s)")
+                     f"processed, max depth {st.get('max_depth', 0)}; {st.get('jobs', 1)} job(s); "
+                     f"{self.settings.get('enclosure', 'box')} enclosure")
         t = self.timings
         lines.append("  time: " + ", ".join(f"{k} {v:.1f} s" for k, v in t.items()))
         if self.counterexamples:
