@@ -14,8 +14,10 @@ cost (mean summed safety + final goal error) is below 0.01; after two iterations
 improvement stop if the best cost is below 0.1 *and* the best student solves every
 validation episode (the authors stop on the cost alone; we found runs that stopped with a
 student failing 14% of training episodes), otherwise restart from scratch; also restart if
-the best cost is above 1 three iterations after the last restart. Teachers move to the
-worst validation episodes after each iteration. A checkpoint is written after every
+the best cost is above 1 three iterations after the last restart. After each iteration
+half the teachers (``worst_teachers``) move to the worst validation episodes and the others
+get fresh training states; each fitted student loses every transition whose removal does not
+raise its validation cost (``prune_edges``). A checkpoint is written after every
 iteration; :meth:`AdaptiveTeaching.fit` with ``resume=True`` continues from it and ends with
 the same policy as an uninterrupted run.
 """
@@ -44,7 +46,7 @@ from nsrl.learn.segments import SegmentData, collect_segments
 from nsrl.learn.student import Student, StudentConfig, candidate_inits, fit_student, prune_unreachable
 from nsrl.learn.teacher import TeacherConfig, empty_references, optimize_teachers, random_plans
 from nsrl.programs.executor import compile_machine
-from nsrl.programs.statemachine import StateMachine
+from nsrl.programs.statemachine import END, START, StateMachine
 from nsrl.rollout import evaluate_batch
 
 CHECKPOINT_VERSION = 1
@@ -72,6 +74,14 @@ class AdaptiveConfig:
     #: On the car, 5 rescued one seed and broke two others (students that chatter between
     #: a forward and a reverse mode every step validate well on training gaps), so it is off.
     student_candidates: int = 1
+    #: teachers placed on the student's worst validation episodes after the first iteration;
+    #: the others get fresh training draws each iteration (``None``: all on the worst). With
+    #: all of them on the failures the student, fitted to those alone, forgot the rest.
+    worst_teachers: int | None = 5
+    #: after fitting, drop each mode-to-mode transition whose removal does not raise the
+    #: validation cost (Occam's razor on the guards: an edge fitted to one stray teacher
+    #: segment can make the whole machine cycle)
+    prune_edges: bool = True
     teacher: TeacherConfig = field(default_factory=TeacherConfig)
     student: StudentConfig = field(default_factory=StudentConfig)
 
@@ -197,8 +207,13 @@ class _Run:
         if self.worst is None:
             params, inits = sample_episodes(env, k_states, "train", cfg.num_teachers)
         else:
-            params = jax.tree_util.tree_map(lambda a: a[self.worst], self.val_params)
-            inits = self.val_inits[self.worst]
+            n_worst = cfg.num_teachers if cfg.worst_teachers is None else min(cfg.worst_teachers, cfg.num_teachers)
+            params = jax.tree_util.tree_map(lambda a: a[self.worst[:n_worst]], self.val_params)
+            inits = self.val_inits[self.worst[:n_worst]]
+            if n_worst < cfg.num_teachers:
+                fresh_params, fresh_inits = sample_episodes(env, k_states, "train", cfg.num_teachers - n_worst)
+                params = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), params, fresh_params)
+                inits = jnp.concatenate([inits, fresh_inits])
 
         n_act, s = env.action_dim, cfg.segments
         if self.student is not None and cfg.adapt:
@@ -242,6 +257,9 @@ class _Run:
         self.last_data = data
         t2 = time.perf_counter()
 
+        if cfg.prune_edges:
+            students = [self._pruned(candidate) for candidate in students]
+
         # Validate every candidate student; keep the best (ties: the earlier candidate). A
         # student whose modes last under MIN_MODE_STEPS steps on average "chatters": it blends
         # modes by switching every step, which no teacher did; it is chosen only if all do.
@@ -276,6 +294,34 @@ class _Run:
         self._stopping_rules(record)
         self.history.append(record)
         return record
+
+    def _validation_cost(self, machine: StateMachine) -> float:
+        outcome = evaluate_batch(self.env, compile_machine(machine), self.val_params, self.val_inits, self.env.caps)
+        costs = np.asarray(outcome.safety + outcome.goal, dtype=np.float64)
+        return float(np.where(np.isfinite(costs), costs, 1e6).mean())
+
+    def _pruned(self, student: Student) -> Student:
+        """Remove mode-to-mode transitions while some removal keeps the validation cost.
+
+        Best first: each round tries every single removal and applies the cheapest one, so a
+        stray edge goes before edges whose removal merely cannot make a broken machine worse.
+        """
+        machine = student.machine
+        best = self._validation_cost(machine)
+        while True:
+            trials = []
+            for t in machine.transitions:
+                if t.source == START or t.target == END:
+                    continue
+                candidate = replace(machine, transitions=tuple(u for u in machine.transitions if u is not t))
+                trials.append((self._validation_cost(candidate), len(trials), candidate))
+            if not trials:
+                break
+            cost, _, candidate = min(trials, key=lambda c: c[:2])
+            if cost > best + 1e-9:
+                break
+            machine, best = candidate, cost
+        return replace(student, machine=machine)
 
     def _stopping_rules(self, record: IterationRecord) -> None:
         cfg = self.cfg
