@@ -36,7 +36,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nsrl.envs.base import Env
+from nsrl.envs.base import Env, EvalCaps
 from nsrl.errors import UserInputError
 from nsrl.evaluation import sample_episodes
 from nsrl.learn.em import ModeGaussians
@@ -295,8 +295,9 @@ class _Run:
         self.history.append(record)
         return record
 
-    def _validation_cost(self, machine: StateMachine) -> float:
-        outcome = evaluate_batch(self.env, compile_machine(machine), self.val_params, self.val_inits, self.env.caps)
+    def _validation_cost(self, machine: StateMachine, caps: EvalCaps | None = None) -> float:
+        outcome = evaluate_batch(self.env, compile_machine(machine), self.val_params, self.val_inits,
+                                 caps or self.env.caps)
         costs = np.asarray(outcome.safety + outcome.goal, dtype=np.float64)
         return float(np.where(np.isfinite(costs), costs, 1e6).mean())
 
@@ -306,15 +307,15 @@ class _Run:
         Best first: each round tries every single removal and applies the cheapest one, so a
         stray edge goes before edges whose removal merely cannot make a broken machine worse.
         """
-        machine = student.machine
-        best = self._validation_cost(machine)
+        machine, caps = student.machine, self._trial_caps()
+        best = self._validation_cost(machine, caps)
         while True:
             trials = []
             for t in machine.transitions:
                 if t.source == START or t.target == END:
                     continue
                 candidate = replace(machine, transitions=tuple(u for u in machine.transitions if u is not t))
-                trials.append((self._validation_cost(candidate), len(trials), candidate))
+                trials.append((self._validation_cost(candidate, caps), len(trials), candidate))
             if not trials:
                 break
             cost, _, candidate = min(trials, key=lambda c: c[:2])
@@ -322,6 +323,16 @@ class _Run:
                 break
             machine, best = candidate, cost
         return replace(student, machine=machine)
+
+    def _trial_caps(self) -> EvalCaps:
+        """Caps for pruning trials: a training episode of a finite system needs at most a few
+        times the teachers' segments and horizon; a cycling machine is cut off there instead of
+        running to the test caps (500 switches on the car). Infinite systems keep their horizon."""
+        caps = self.env.caps
+        if self.env.infinite:
+            return caps
+        return EvalCaps(max_switches=min(caps.max_switches, 3 * self.cfg.segments),
+                        steps_per_mode=caps.steps_per_mode, max_steps=min(caps.max_steps, 3 * self.horizon))
 
     def _stopping_rules(self, record: IterationRecord) -> None:
         cfg = self.cfg
