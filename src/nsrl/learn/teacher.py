@@ -46,7 +46,8 @@ class TeacherConfig:
     learning_rate: float = 0.1
     lam: float = 100.0  #: λ of thesis eq. 5.4/5.9 (§6.3 uses 100)
     #: pick each state's plan among its optimized restarts by the objective with L measured
-    #: at the base step (what the student will execute) rather than at the plan's own steps
+    #: at the base step (what the student will execute) rather than at the plan's own steps;
+    #: finite systems only (see :func:`optimize_teachers`)
     select_at_base_step: bool = True
     #: with ``select_at_base_step``: segments shorter than this many base steps are "wiggles"
     #: no guard can reproduce; each restart is also tried with them removed, and each wiggle
@@ -177,7 +178,9 @@ def optimize_teachers(env: Env, params: Params, inits: jax.Array, warm: Plan, wa
     plans, objs = jax.vmap(  # over K
         lambda starts_k, p, x, r: jax.vmap(lambda s: optimize_one(s, p, x, r))(starts_k)
     )(starts, params, inits, refs)
-    if config.select_at_base_step:
+    # Infinite systems (cartpole, swimmer) keep the choice at the plans' own steps: on cartpole
+    # the base-step choice left every teacher failing (train success 0.22 instead of 1.00).
+    if config.select_at_base_step and not env.infinite:
         horizon = int(round(segments * steps_per_segment * env.max_dt / env.dt))
 
         def base_objective(plan, p, x, r):
