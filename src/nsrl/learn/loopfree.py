@@ -87,28 +87,42 @@ def plan_cost(env: Env, plan: Plan, params: Params, init_state: jax.Array,
     return PlanCost(safety, env.goal_error(state, params), time, objective)
 
 
-def base_step_cost(env: Env, plan: Plan, params: Params, init_state: jax.Array, steps_per_segment: int,
-                   horizon: int) -> PlanCost:
-    """The plan's cost executed at the base step, as :func:`replay_plan` runs it (no features)."""
-    seg_steps = segment_steps(plan, env, steps_per_segment)
-    bounds = jnp.cumsum(seg_steps)
+class _BaseRun(NamedTuple):
+    final_state: jax.Array
+    safety: jax.Array
+    objective: jax.Array
+    taken: jax.Array  # steps actually taken (the run stops at the goal)
+    states: jax.Array  # (H, state_dim) state after each step
+
+
+def _run_at_base_step(env: Env, plan: Plan, params: Params, init_state: jax.Array, steps_per_segment: int,
+                      horizon: int) -> _BaseRun:
+    """Execute a plan at the base step with goal-reached termination, as the executor does."""
+    bounds = jnp.cumsum(segment_steps(plan, env, steps_per_segment))
     actions = plan_actions(plan)
 
     def step(carry, t):
         state, safety, objective, done, taken = carry
-        seg = jnp.minimum(jnp.searchsorted(bounds, t, side="right"), seg_steps.shape[0] - 1)
+        seg = jnp.minimum(jnp.searchsorted(bounds, t, side="right"), bounds.shape[0] - 1)
         active = (~done) & (t < bounds[-1])
         state = jnp.where(active, env.step(state, actions[seg], params), state)
         safety = safety + jnp.where(active, env.safety_error(state, params), 0.0)
         objective = objective + jnp.where(active, env.objective(state, params), 0.0)
         taken = taken + active.astype(jnp.int32)
         done = done | (active & (env.goal_error(state, params) < 0.01))
-        return (state, safety, objective, done, taken), None
+        return (state, safety, objective, done, taken), state
 
     zero = jnp.zeros((), init_state.dtype)
     carry0 = (init_state, zero, zero, jnp.asarray(False), jnp.asarray(0, jnp.int32))
-    (state, safety, objective, _, taken), _ = jax.lax.scan(step, carry0, jnp.arange(horizon))
-    return PlanCost(safety, env.goal_error(state, params), taken * env.dt, objective)
+    (state, safety, objective, _, taken), states = jax.lax.scan(step, carry0, jnp.arange(horizon))
+    return _BaseRun(state, safety, objective, taken, states)
+
+
+def base_step_cost(env: Env, plan: Plan, params: Params, init_state: jax.Array, steps_per_segment: int,
+                   horizon: int) -> PlanCost:
+    """The plan's cost executed at the base step, as :func:`replay_plan` runs it (no features)."""
+    run = _run_at_base_step(env, plan, params, init_state, steps_per_segment, horizon)
+    return PlanCost(run.safety, env.goal_error(run.final_state, params), run.taken * env.dt, run.objective)
 
 
 class Replay(NamedTuple):
@@ -143,23 +157,9 @@ def replay_plan(env: Env, plan: Plan, params: Params, init_state: jax.Array, ste
     bounds = jnp.cumsum(seg_steps)
     seg_start = bounds - seg_steps
     actions = plan_actions(plan)
-
-    def step(carry, t):
-        state, safety, objective, done, taken = carry
-        seg = jnp.minimum(jnp.searchsorted(bounds, t, side="right"), seg_steps.shape[0] - 1)
-        active = (~done) & (t < bounds[-1])
-        nxt = env.step(state, actions[seg], params)
-        state = jnp.where(active, nxt, state)
-        safety = safety + jnp.where(active, env.safety_error(state, params), 0.0)
-        objective = objective + jnp.where(active, env.objective(state, params), 0.0)
-        taken = taken + active.astype(jnp.int32)
-        done = done | (active & (env.goal_error(state, params) < 0.01))
-        return (state, safety, objective, done, taken), state
-
-    zero = jnp.zeros((), init_state.dtype)
-    carry0 = (init_state, zero, zero, jnp.asarray(False), jnp.asarray(0, jnp.int32))
-    (state, safety, objective, _, taken), states = jax.lax.scan(step, carry0, jnp.arange(horizon))
-    states = jnp.concatenate([init_state[None], states], axis=0)
+    run = _run_at_base_step(env, plan, params, init_state, steps_per_segment, horizon)
+    state, safety, objective, taken = run.final_state, run.safety, run.objective, run.taken
+    states = jnp.concatenate([init_state[None], run.states], axis=0)
     features = jax.vmap(lambda s: env.features(s, params))(states)
     # A run that reaches the goal early truncates the segment it is in and drops the rest.
     seg_end = jnp.minimum(bounds, taken)
