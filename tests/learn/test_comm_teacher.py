@@ -248,3 +248,18 @@ def test_default_budget_is_the_papers_and_rounds_to_whole_batches():
     assert CommTeacher().total_episodes(make("random-cross")) == 10_000
     assert CommTeacher(CommTeacherConfig(baseline="dist")).total_episodes(make("random-grid")) == 5000
     assert CommTeacher(replace(TINY, episodes=10)).total_episodes(ENV) == 12
+
+
+@pytest.mark.parametrize("threads", [1, 3])
+def test_threaded_gradients_give_the_same_model(uninterrupted, threads):
+    # The uninterrupted run used the default thread count; any other count computes the same
+    # per-episode gradients and averages them in episode order, so the model is bit-identical.
+    model, _, _ = uninterrupted
+    other = CommTeacher(replace(TINY, parallel_episodes=threads)).fit(ENV, seed=3)
+    for x, y in zip(leaves(model), leaves(other), strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_parallel_episodes_must_be_positive():
+    with pytest.raises(UserInputError, match="parallel_episodes"):
+        CommTeacher(replace(TINY, parallel_episodes=0))

@@ -42,6 +42,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--padded", action="store_true",
                    help="simulate every episode in the task's full agent slots (vmap over the batch) "
                         "instead of with its real agents only; slower, for comparison")
+    p.add_argument("--threads", type=int,
+                   help="episode gradients computed at once per update (default: the usable CPU cores; "
+                        "the trained model does not depend on it)")
     p.add_argument("--resume", action="store_true", help="continue the checkpoint in --out")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -62,7 +65,7 @@ def run_train(args: argparse.Namespace) -> int:
     env = make(args.task)
     config = CommTeacherConfig(baseline=args.baseline, episodes=args.episodes, batch_size=args.batch,
                                checkpoint_every=args.checkpoint_every, degree_bound=args.degree_bound,
-                               compact_agents=not args.padded)
+                               compact_agents=not args.padded, parallel_episodes=args.threads)
     teacher = CommTeacher(config)
     total = teacher.total_episodes(env)
     teacher.check_checkpoint_dir(args.out, args.resume)

@@ -12,7 +12,10 @@ loss of ``batch_size`` episodes (default 4, a quarter of the updates). With
 ``compact_agents`` (the default) every episode is simulated with only its real agents —
 one compiled gradient function per agent count (10, 20, 30 or 40 in random-cross), and
 the cost of a step grows with the square of the count — and the episodes' gradients are
-averaged before the step; without it, the ``batch_size`` episodes are simulated side by
+averaged before the step; they are computed on ``parallel_episodes`` threads at once (one
+per usable CPU core by default: XLA releases the GIL while it runs, and a single gradient
+keeps only about one core busy), largest episode first, and averaged in episode order, so
+the result does not depend on the number of threads; without it, the ``batch_size`` episodes are simulated side by
 side with ``vmap`` in the task's ``max_agents`` slots. Both train on the same episodes
 (same starts, goals and groups); only the draws of the observation noise and dropout
 differ; on random-cross the compacted updates ran 2.35× as many episodes per second
@@ -30,7 +33,9 @@ from __future__ import annotations
 
 import functools
 import math
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -71,6 +76,8 @@ class CommTeacherConfig:
     dropout: float = 0.1
     #: simulate each episode with its real agents only (see the module docstring)
     compact_agents: bool = True
+    #: threads computing a compacted update's episode gradients at once; None = usable cores
+    parallel_episodes: int | None = None
 
     def validate(self) -> None:
         """Raise :class:`UserInputError` on an impossible setting."""
@@ -83,6 +90,8 @@ class CommTeacherConfig:
         for name in ("batch_size", "checkpoint_every", "model_dim", "ff_dim"):
             if getattr(self, name) < 1:
                 raise UserInputError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if self.parallel_episodes is not None and self.parallel_episodes < 1:
+            raise UserInputError(f"parallel_episodes must be at least 1, got {self.parallel_episodes}")
         if self.degree_bound is not None and self.degree_bound < 1:
             raise UserInputError(f"degree bound must be at least 1, got {self.degree_bound}")
         if self.episodes is not None and self.episodes < 1:
@@ -132,6 +141,12 @@ class CommTeacher:
             requested = env.comm_defaults.episodes
         return math.ceil(requested / c.batch_size) * c.batch_size
 
+    def parallel_episodes(self) -> int:
+        """Threads for a compacted update's gradients: the setting, or the usable CPU cores."""
+        if self.config.parallel_episodes is not None:
+            return min(self.config.parallel_episodes, self.config.batch_size)
+        return max(1, min(len(os.sched_getaffinity(0)), self.config.batch_size))
+
     def fit(self, env: MultiAgentEnv, seed: int = 0, checkpoint_dir: str | Path | None = None,
             resume: bool = False, callback: Callable[[Progress], None] | None = None) -> CommTransformer:
         """Train and return the transformer.
@@ -157,7 +172,8 @@ class CommTeacher:
             opt_state = optimizer.init(eqx.filter(model, eqx.is_array))
             updates_done, history, elapsed_before = 0, [], 0.0
 
-        update = (_make_compact_update(env, self.mask(env), c.learning_rate, c.batch_size)
+        update = (_make_compact_update(env, self.mask(env), c.learning_rate, c.batch_size,
+                                       self.parallel_episodes())
                   if c.compact_agents and env.per_agent_params else
                   _make_update(env, self.mask(env), c.learning_rate, c.batch_size))
         update_keys = jax.random.PRNGKey(seed + 1)
@@ -263,15 +279,18 @@ def _make_update(env: MultiAgentEnv, mask: BaselineMask, learning_rate: float,
 
 @functools.lru_cache(maxsize=16)
 def _make_compact_update(env: MultiAgentEnv, mask: BaselineMask, learning_rate: float,
-                         batch_size: int) -> Callable[[CommTransformer, optax.OptState, Array],
+                         batch_size: int, threads: int = 1) -> Callable[[CommTransformer, optax.OptState, Array],
                                                       tuple[CommTransformer, optax.OptState, Array]]:
     """The Adam step of :func:`_make_update` with every episode run on its real agents only.
 
     The episodes are those of :func:`_make_update` (same keys, same parameters); each one's
     gradient comes from a function compiled for its agent count, and the step uses their
-    mean. Cached like :func:`_make_update`.
+    mean. With ``threads`` > 1 the gradients run on that many threads at once, the largest
+    episodes (cost ∝ agents²) dispatched first; the mean is taken in episode order, so the
+    step is the same whatever ``threads`` is. Cached like :func:`_make_update`.
     """
     optimizer = optax.adam(learning_rate)
+    pool = ThreadPoolExecutor(threads, thread_name_prefix="nsrl-grad") if threads > 1 else None
 
     @jax.jit
     def counts(key: Array) -> Array:
@@ -301,8 +320,17 @@ def _make_compact_update(env: MultiAgentEnv, mask: BaselineMask, learning_rate: 
 
     def update(model: CommTransformer, opt_state: optax.OptState,
                key: Array) -> tuple[CommTransformer, optax.OptState, Array]:
-        results = [episode_grad(int(n))(model, key, jnp.asarray(i))
-                   for i, n in enumerate(jax.device_get(counts(key)))]
+        sizes = [int(n) for n in jax.device_get(counts(key))]
+
+        def one(i: int) -> tuple[Array, Any]:
+            return jax.block_until_ready(episode_grad(sizes[i])(model, key, jnp.asarray(i)))
+
+        if pool is None:
+            results = [one(i) for i in range(batch_size)]
+        else:
+            order = sorted(range(batch_size), key=lambda i: -sizes[i])
+            by_index = dict(zip(order, pool.map(one, order)))
+            results = [by_index[i] for i in range(batch_size)]
         return apply(model, opt_state, tuple(r[0] for r in results), tuple(r[1] for r in results))
 
     return update
