@@ -13,13 +13,21 @@ graph averaged over the horizon). Outputs:
   on the right axis, tf-full's degrees omitted (thesis Fig. 7-2);
 * ``OUT/<task>/<method>-<N>ep/trajectory.png``: one test episode (episode 0 of the last
   test setting of the evaluation), start positions as circles, goals as crosses, every
-  agent's path thin and one agent per group drawn solid (thesis Fig. 1-4a).
+  agent's path thin and one agent per group drawn solid (thesis Fig. 1-4a);
+* for the program methods, ``OUT/<task>/<method>-<N>ep/program.txt`` (thesis Fig. 1-4d) and
+  ``rules.png``: every rule's filter region and map scores around one receiver at the first
+  step of that episode (thesis Fig. 1-5, :mod:`nsrl.viz.rule_regions`).
+
+Rows are ordered as in Figure 7-2's groups: tf-full, hard-attn, dist, dt, dt-retrained,
+det-prog, det-prog-retrained, prog, prog-retrained, other registered methods, no-comm.
 
 Budgets: ``default`` trains each baseline for the task's own default (10k episodes; dist
 5000 / 5000 / 10000 as the original) and evaluates with the task's test episodes;
 ``smoke`` trains 4 episodes and evaluates 2 per setting (for tests). ``episodes`` entries
 override the training budget: ``N`` for everything, ``TASK=N``, ``TASK/METHOD=N``, each
-with possibly several comma-separated budgets (one row per budget).
+with possibly several comma-separated budgets (one row per budget). The program methods'
+synthesis budget is a :class:`~nsrl.bench.comm_methods.ProgramBudget` (``--synth``; the
+thesis's numbers by default, tiny ones with ``smoke``).
 """
 
 from __future__ import annotations
@@ -29,6 +37,7 @@ import json
 import platform
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -37,17 +46,27 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nsrl.bench.comm_methods import COMM_METHODS, TRAIN_SEEDS, CommContext, CommRow
+from nsrl.bench.comm_methods import (
+    COMM_METHODS,
+    PROGRAM_METHODS,
+    SMOKE_PROGRAM_BUDGET,
+    TRAIN_SEEDS,
+    CommContext,
+    CommRow,
+    ProgramBudget,
+)
 from nsrl.envs.multiagent import make, names
 from nsrl.envs.multiagent.base import MultiAgentEnv
 from nsrl.errors import UserInputError
 from nsrl.learn.comm_baselines import MaskFn
 from nsrl.models.transformer import CommTransformer
+from nsrl.programs.attention import AttentionProgram
 
 #: the three tasks of Figure 7-2, in its order
 TASKS = ("random-cross", "random-grid", "unlabeled-goals")
-#: the baselines of Figure 7-2 that need no synthesis, in its order
-METHODS = ("tf-full", "hard-attn", "dist", "no-comm")
+#: the methods of Figure 7-2, in the order of its bar groups (the default of ``--methods``)
+METHODS = ("tf-full", "hard-attn", "dist", "dt", "dt-retrained", "det-prog", "det-prog-retrained", "prog",
+           "prog-retrained", "no-comm")
 BUDGETS = ("default", "smoke")
 SMOKE_TRAIN_EPISODES = 4
 SMOKE_EVAL_EPISODES = 2
@@ -118,12 +137,14 @@ def check_request(tasks: Sequence[str | MultiAgentEnv], methods: Sequence[str]) 
 def run_comm(tasks: Sequence[str | MultiAgentEnv], methods: Sequence[str], out: Path,
              budgets: BudgetSpec | None = None, eval_episodes: int | None = None, eval_seed: int = 0,
              train_seeds: dict[str, int] | None = None, plots: bool = True, progress: bool = False,
-             reevaluate: bool = False, log: Callable[[str], None] = print, command: str = "") -> list[CommRow]:
+             reevaluate: bool = False, log: Callable[[str], None] = print, command: str = "",
+             programs: ProgramBudget | None = None) -> list[CommRow]:
     """Train or reuse, evaluate, tabulate and plot every (task, method, budget); returns the rows.
 
     ``tasks`` are names or environment objects (tests pass shortened variants);
     ``train_seeds`` maps a task name to its training seed (default: the original's, 0 for
-    tasks it did not have).
+    tasks it did not have); ``programs`` is the synthesis budget of the program methods
+    (default: the thesis's, or the smoke budget's with ``budgets.budget == "smoke"``).
     """
     budgets = budgets or BudgetSpec()
     envs = check_request(tasks, methods)
@@ -132,11 +153,15 @@ def run_comm(tasks: Sequence[str | MultiAgentEnv], methods: Sequence[str], out: 
         raise UserInputError(f"--eval-episodes must be at least 1, got {eval_episodes}")
     out.mkdir(parents=True, exist_ok=True)
     seeds = {**TRAIN_SEEDS, **(train_seeds or {})}
+    if programs is None:
+        programs = SMOKE_PROGRAM_BUDGET if budgets.budget == "smoke" else ProgramBudget()
+    programs.validate()
+    uses_programs = any(m in PROGRAM_METHODS for m in methods)
     started = time.perf_counter()
     rows: list[CommRow] = []
     for env in envs:
         ctx = CommContext(env, out / env.name, seeds.get(env.name, 0), budgets.eval_episodes(env, eval_episodes),
-                          eval_seed, log=log, progress=progress, reevaluate=reevaluate)
+                          eval_seed, log=log, progress=progress, reevaluate=reevaluate, programs=programs)
         for method in methods:
             for episodes in budgets.episodes(env, method):
                 t0 = time.perf_counter()
@@ -147,27 +172,62 @@ def run_comm(tasks: Sequence[str | MultiAgentEnv], methods: Sequence[str], out: 
                                                  ctx.row_dir(method, episodes) / "trajectory.png", eval_seed,
                                                  title=f"{env.name}, {method} ({episodes} training episodes)")
                     row.extra["plots"] = [str(plot.relative_to(out))]
+                    if row.extra.get("program_json"):
+                        rules = write_rule_plot(env, AttentionProgram.load(row.extra["program_json"]),
+                                                ctx.row_dir(method, episodes) / "rules.png", eval_seed,
+                                                title=f"{env.name}, {method}")
+                        row.extra["plots"].append(str(rules.relative_to(out)))
                 rows.append(row)
                 log(_line(row))
-                write_results(out, rows, command, time.perf_counter() - started)
+                write_results(out, rows, command, time.perf_counter() - started,
+                              programs if uses_programs else None)
     if plots and rows:
         write_bar_chart(rows, out / "comm_bars.png")
     return rows
+
+
+def ordered(rows: Sequence[CommRow]) -> list[CommRow]:
+    """Rows by task (first appearance), then in Figure 7-2's method order, then by budget.
+
+    Methods outside :data:`METHODS` go just before ``no-comm``, in the order they came.
+    """
+    tasks = list(dict.fromkeys(r.task for r in rows))
+    methods = list(dict.fromkeys(r.method for r in rows))
+
+    def rank(r: CommRow) -> tuple[int, float, int, int]:
+        place = METHODS.index(r.method) if r.method in METHODS else METHODS.index("no-comm") - 0.5
+        return tasks.index(r.task), place, methods.index(r.method), r.train_episodes
+
+    return sorted(rows, key=rank)
 
 
 def _line(row: CommRow) -> str:
     s = row.evaluation.summary
     return (f"{row.task} {row.method} ({row.train_episodes} ep): loss {s['loss'].mean:.3f} ± {s['loss'].std:.3f}, "
             f"max in {s['max_in_degree'].mean:.2f}, max out {s['max_out_degree'].mean:.2f}"
-            + (" (model cached)" if row.cached else ""))
+            + (" (model cached)" if row.cached else "") + _cost(row))
+
+
+def _cost(row: CommRow) -> str:
+    """What a program row's synthesis and retraining cost (empty for the other methods)."""
+    x = row.extra
+    if x.get("synthesis_seconds") is None:
+        return ""
+    dataset = x.get("dataset_seconds") or 0.0
+    text = f"; synthesis {x['synthesis_seconds'] + dataset:.0f} s"
+    text += f" ({x['mcmc_steps']} MCMC steps)" if x.get("mcmc_steps") else " (tree fit)"
+    if x.get("retrain_seconds") is not None:
+        text += f", retraining {x['retrain_seconds']:.0f} s ({x['retrain_episodes']} episodes)"
+    return text
 
 
 def _cell(summary: Any) -> str:
     return f"{summary.mean:.2f} ± {summary.std:.2f}"
 
 
-def results_markdown(rows: Sequence[CommRow], command: str, total_seconds: float) -> str:
-    """The Markdown table of the rows."""
+def results_markdown(rows: Sequence[CommRow], command: str, total_seconds: float,
+                     programs: ProgramBudget | None = None) -> str:
+    """The Markdown table of the rows (``programs``: the synthesis budget, stated when given)."""
     lines = [
         "# Multi-agent communication (thesis Figure 7-2)",
         "",
@@ -179,32 +239,38 @@ def results_markdown(rows: Sequence[CommRow], command: str, total_seconds: float
         "Loss: per-step loss averaged over the horizon (unlabeled goals: 10 + loss, the soft count of "
         "uncovered goals), mean over test settings ± √(mean per-setting variance over episodes). "
         "Degrees: maximum in-/out-degree of the communication graph, averaged over steps.",
-        "",
+        *([f"Program methods (synthesised from the tf-full model of the same row's budget): {programs.describe()}. "
+           "Their cost (synthesis = teacher dataset + MCMC or tree fit; retraining) is in the train column, "
+           "as first measured when the cached program was built.", ""] if programs is not None else [""]),
         "| task | method | training episodes | test episodes per setting | loss | max in-degree "
         "| max out-degree | train s (episodes/s) | model cached |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
-    for r in rows:
+    for r in ordered(rows):
         s = r.evaluation.summary
         rate = r.extra.get("episodes_per_second")
         train = f"{r.train_seconds:.0f} ({rate:.1f})" if rate else f"{r.train_seconds:.0f}"
         if r.extra.get("trained_as"):
             train += f", the {r.extra['trained_as']} model"
+        train += _cost(r)
         lines.append(f"| {r.task} | {r.method} | {r.train_episodes} | {r.extra.get('eval_episodes')} | "
                      f"{_cell(s['loss'])} | {_cell(s['max_in_degree'])} | {_cell(s['max_out_degree'])} | "
                      f"{train} | {'yes' if r.cached else 'no'} |")
     return "\n".join(lines) + "\n"
 
 
-def write_results(out: Path, rows: Sequence[CommRow], command: str, total_seconds: float) -> None:
+def write_results(out: Path, rows: Sequence[CommRow], command: str, total_seconds: float,
+                  programs: ProgramBudget | None = None) -> None:
     """Write ``results.json`` and ``results.md`` into ``out``."""
     meta = {"command": command, "date": datetime.date.today().isoformat(),
             "machine": f"{platform.machine()}, Python {platform.python_version()}, JAX {jax.__version__}",
             "total_seconds": total_seconds}
+    if programs is not None:
+        meta["programs"] = asdict(programs)
     records = [r.to_dict() for r in rows]
     (out / "results.json").write_text(json.dumps({"meta": meta, "results": records}, indent=2,
                                                  default=float) + "\n")
-    (out / "results.md").write_text(results_markdown(rows, command, total_seconds))
+    (out / "results.md").write_text(results_markdown(rows, command, total_seconds, programs))
 
 
 # -- plots ------------------------------------------------------------------------------------
@@ -213,8 +279,10 @@ def write_bar_chart(rows: Sequence[CommRow], path: Path) -> Path:
     """Thesis Fig. 7-2: per task, loss (left axis) and max in-/out-degree (right axis) per method."""
     from nsrl.viz.figures import new_figure, save_figure
 
+    rows = ordered(rows)
     tasks = list(dict.fromkeys(r.task for r in rows))
-    fig = new_figure(4.6 * len(tasks), 3.6)
+    most = max(sum(r.task == t for r in rows) for t in tasks)
+    fig = new_figure(max(4.6, 0.55 * most + 1.6) * len(tasks), 3.6)
     axes = fig.subplots(1, len(tasks), squeeze=False)[0]
     width = 0.27
     for ax, task in zip(axes, tasks):
@@ -238,7 +306,8 @@ def write_bar_chart(rows: Sequence[CommRow], path: Path) -> Path:
                                              for r in task_rows if r.method != "tf-full"
                                              for k in ("max_in_degree", "max_out_degree")]))
         twin.set_ylabel("degree")
-        ax.set_xticks(x, labels, fontsize=7)
+        many = len(task_rows) > 5
+        ax.set_xticks(x, labels, fontsize=7, rotation=35 if many else 0, ha="right" if many else "center")
         ax.set_title(task)
         handles = ax.get_legend_handles_labels()[0] + twin.get_legend_handles_labels()[0]
         ax.legend(handles, [h.get_label() for h in handles], fontsize=7, loc="upper center", ncol=3)
@@ -314,6 +383,37 @@ def write_trajectory_plot(env: MultiAgentEnv, model: CommTransformer, mask_fn: M
     ax.set_aspect("equal")
     ax.set_title(title or env.name, fontsize=9)
     ax.legend(fontsize=7, loc="best")
+    return save_figure(fig, path)
+
+
+def program_snapshot(env: MultiAgentEnv, eval_seed: int = 0) -> dict[str, Any]:
+    """One receiver's view at the first step of the plotted episode (:func:`plotted_episode`).
+
+    The observation, links and step seed are drawn as :func:`record_positions` (and the
+    evaluation) draw them, so a rule's pick shown from this snapshot is the pick the
+    program made there. Returns the receiver's slot (the first real agent), its node
+    observation, its row of relative observations and of usable links, and the step seed.
+    """
+    params, key = plotted_episode(env, eval_seed)
+    state = env.init(params)
+    k_obs, k_links, k_mask, _ = jax.random.split(jax.random.split(key, env.horizon)[0], 4)
+    obs = env.observe(k_obs, state, params)
+    links = np.asarray(env.links(k_links, params))
+    real = np.flatnonzero(np.asarray(params["agent_mask"]))
+    receiver = int(real[0])
+    return {"receiver": receiver, "node": np.asarray(obs.node[receiver]), "edge": np.asarray(obs.edge[receiver]),
+            "links": links[receiver], "seed": int(jax.random.bits(k_mask, (), jnp.uint32))}
+
+
+def write_rule_plot(env: MultiAgentEnv, program: AttentionProgram, path: Path, eval_seed: int = 0,
+                    title: str = "") -> Path:
+    """Thesis Fig. 1-5 for ``program`` around the receiver of :func:`program_snapshot`."""
+    from nsrl.viz.rule_regions import rule_region_figure
+    from nsrl.viz.figures import save_figure
+
+    snap = program_snapshot(env, eval_seed)
+    fig = rule_region_figure(program, snap["node"], snap["edge"], snap["links"], snap["receiver"], snap["seed"],
+                             title=title or env.name)
     return save_figure(fig, path)
 
 

@@ -34,12 +34,21 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="multi-agent tasks, space- or comma-separated (default: random-cross, random-grid, "
                         "unlabeled-goals)")
     m.add_argument("--methods", nargs="+", default=None, metavar="METHOD",
-                   help="methods from the communication-method registry (default: tf-full, hard-attn, dist, no-comm)")
+                   help="methods from the communication-method registry (default: the methods of Figure 7-2: "
+                        "tf-full, hard-attn, dist, dt, dt-retrained, det-prog, det-prog-retrained, prog, "
+                        "prog-retrained, no-comm)")
     m.add_argument("--episodes", nargs="+", default=[], metavar="SPEC",
                    help="training budgets: N, TASK=N or TASK/METHOD=N, several budgets comma-separated "
                         "(default: the task's, 10000; dist as the original)")
     m.add_argument("--budget", default="default", help="default, or smoke (4 training episodes, 2 test "
-                                                       "episodes per setting; for tests)")
+                                                       "episodes per setting, a tiny synthesis; for tests)")
+    m.add_argument("--synth", nargs="+", default=[], metavar="KEY=VALUE",
+                   help="synthesis budget of the program methods, comma-separated KEY=VALUE: steps (MCMC "
+                        "proposals, 10000), rollouts (teacher rollouts in the dataset, 300), states (states "
+                        "kept per rollout, 10), restarts (chains, 4), retrain (retraining episodes, 1000), "
+                        "lam (λ̃, 0.3/0.5/0.7/1.0), rules (K, 2/3/4/5), validation (episodes per "
+                        "cross-validation point, 20), seed (0); a grid of several lam or rules values "
+                        "(joined by /) is cross-validated, e.g. steps=400,rollouts=60,lam=0.5,rules=5")
     m.add_argument("--eval-episodes", type=int, help="test episodes per setting (default: the task's: 20, "
                                                      "unlabeled goals 100)")
     m.add_argument("--eval-seed", type=int, default=0, help="seed of the test episodes (default: %(default)s)")
@@ -51,6 +60,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     m.add_argument("--no-plots", action="store_true")
     m.add_argument("--progress", action="store_true", help="progress bars while training")
     m.set_defaults(func=run_comm_table)
+
+    from nsrl.cli.comm_study_cmd import add_parser as add_comm_study
+
+    add_comm_study(which)  # nsrl bench comm-study (thesis §7.7)
 
 
 def _command() -> str:
@@ -78,15 +91,17 @@ def run(args: argparse.Namespace) -> int:
 
 def run_comm_table(args: argparse.Namespace) -> int:
     from nsrl.bench.comm import METHODS, BudgetSpec, default_tasks, run_comm
+    from nsrl.bench.comm_methods import SMOKE_PROGRAM_BUDGET, ProgramBudget
     from nsrl.bench.control import parse_list
 
     tasks = parse_list(args.tasks) or default_tasks()
     methods = parse_list(args.methods) or list(METHODS)
     budgets = BudgetSpec(args.episodes, args.budget)  # entries keep their commas (several budgets)
+    programs = ProgramBudget.parse(args.synth, SMOKE_PROGRAM_BUDGET if args.budget == "smoke" else None)
     seeds = None if args.train_seed is None else dict.fromkeys(tasks, args.train_seed)
     out = Path(args.out)
     run_comm(tasks, methods, out, budgets, eval_episodes=args.eval_episodes, eval_seed=args.eval_seed,
              train_seeds=seeds, plots=not args.no_plots, progress=args.progress,
-             reevaluate=args.reevaluate, command=_command())
+             reevaluate=args.reevaluate, command=_command(), programs=programs)
     print(f"wrote {out / 'results.md'} and {out / 'results.json'}")
     return 0
