@@ -533,3 +533,8 @@ def _pipeline_method(name: str) -> CommMethod:
 PROGRAM_METHODS = ("prog", "prog-retrained", "det-prog", "det-prog-retrained", "dt", "dt-retrained")
 for _name in PROGRAM_METHODS:
     register_comm_method(_name, uses="tf-full")(_pipeline_method(_name))
+
+# the RL baseline of thesis §7.7.1 (communication decisions as actions, policy gradient)
+from nsrl.learn.comm_rl import rl_comm_method as _rl_comm_method  # noqa: E402
+
+register_comm_method("rl-comm")(_rl_comm_method)

@@ -10,7 +10,9 @@ fresh randomness for stochastic selections. The baselines are:
   attention scores;
 * ``dist``: each receiver's ``d0`` nearest neighbours by true distance (trained from
   scratch with this mask);
-* ``no-comm``: no messages at all (trained from scratch).
+* ``no-comm``: no messages at all (trained from scratch);
+* ``rl-comm``: a communication policy trained by policy gradient together with the
+  transformer (thesis §7.7.1; :mod:`nsrl.learn.comm_rl`), its mask sampled by the policy.
 
 An attention program (thesis §3.2.2) is one more mask function of the same signature: it
 maps ``(obs, state)`` to the per-agent selection ``j ∈ P(x_i, r_i)`` and returns
@@ -37,6 +39,8 @@ BASELINES = ("tf-full", "hard-attn", "dist", "no-comm")
 TRAINED_BASELINES = ("tf-full", "dist", "no-comm")
 #: test-time variants of a trained model: hard-attn evaluates the tf-full teacher
 TEST_TIME_VARIANTS = {"tf-full": ("tf-full", "hard-attn"), "dist": ("dist",), "no-comm": ("no-comm",)}
+#: baselines whose mask is a trained stochastic policy (:mod:`nsrl.learn.comm_rl`, thesis §7.7.1)
+POLICY_BASELINES = ("rl-comm",)
 
 
 class MaskFn(Protocol):
