@@ -12,9 +12,18 @@ centre), mid ∈ {l, r}, right ∈ {u, d, l} (l: to the centre). The original te
 
 ``random-grid-noisy`` is the case study of thesis §7.7.4: the same task where every
 communication link fails with probability 0.5 at every step.
+
+``group_sizes`` sets how many agents each group has (thesis §7.7.4, generalization: 2 to 20
+per group instead of 10): one number for every group or one per group (left, mid, right).
+Each group gets ``max(group_sizes)`` slots and ``agent_mask`` marks the real agents of the
+smaller groups. The start and goal boxes keep their size, so larger groups fly closer
+together. The default, 10 per group, is the original task.
 """
 
 from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -45,6 +54,18 @@ class RandomGrid(FormationEnv):
     test_settings = TEST_SETTINGS
     test_episodes = 20
     comm_defaults = CommDefaults(rounds=1, degree_bound=2, bptt="episode", dist_episodes=5000)
+
+    def __init__(self, *, group_sizes: int | Sequence[int] = AGENTS_PER_GROUP, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        sizes = (group_sizes,) * NUM_GROUPS if isinstance(group_sizes, int) else tuple(group_sizes)
+        if len(sizes) != NUM_GROUPS or any(not isinstance(n, int) or n < 1 for n in sizes):
+            raise EnvError(f"random-grid group_sizes: expected a positive integer or {NUM_GROUPS} of them, "
+                           f"got {group_sizes!r}")
+        #: real agents of the left, middle and right group
+        self.group_sizes: tuple[int, ...] = sizes
+        #: slots per group: every group is padded to the largest
+        self.group_slots = max(sizes)
+        self.max_agents = NUM_GROUPS * self.group_slots
 
     def setting_array(self, setting: str) -> Array:
         """Goal box centres of the three groups, ``(3, 2)``."""
@@ -77,13 +98,14 @@ class RandomGrid(FormationEnv):
 
         def boxes(k: Array, centers: Array) -> Array:
             per_group = jax.vmap(lambda kk, c: box_formation(
-                kk, AGENTS_PER_GROUP, c, BOX_HALF_WIDTH, MIN_SPACING))(
+                kk, self.group_slots, c, BOX_HALF_WIDTH, MIN_SPACING))(
                 jax.random.split(k, NUM_GROUPS), centers)
             return per_group.reshape(self.max_agents, 2)
 
         return {
             "start": boxes(k_start, jnp.array(STARTS, jnp.float32)),
             "goals": boxes(k_goal, setting),
-            "group": jnp.repeat(jnp.arange(NUM_GROUPS), AGENTS_PER_GROUP),
-            "agent_mask": jnp.ones(self.max_agents, bool),
+            "group": jnp.repeat(jnp.arange(NUM_GROUPS), self.group_slots),
+            "agent_mask": (jnp.arange(self.group_slots)[None, :]
+                           < jnp.array(self.group_sizes)[:, None]).reshape(self.max_agents),
         }
