@@ -65,10 +65,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     add_comm_study(which)  # nsrl bench comm-study (thesis §7.7)
 
-    from nsrl.cli.comm_study_cmd import add_parser as add_comm_study
-
-    add_comm_study(which)  # nsrl bench comm-study (thesis §7.7)
-
 
 def _command() -> str:
     return "nsrl " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["bench"] else ""
