@@ -40,7 +40,7 @@ import jax
 import numpy as np
 
 from nsrl.bench.comm import BudgetSpec, check_request, plotted_episode, record_positions
-from nsrl.bench.comm_methods import COMM_METHODS, TRAIN_SEEDS, CommContext, TrainedModel
+from nsrl.bench.comm_methods import COMM_METHODS, TRAIN_SEEDS, CommContext, ProgramBudget, TrainedModel
 from nsrl.envs.multiagent.base import MultiAgentEnv
 from nsrl.envs.multiagent.random_grid import RandomGrid
 from nsrl.errors import UserInputError
@@ -202,18 +202,21 @@ def active_agents(env: MultiAgentEnv, seed: int = 0) -> int:
 
 def load_models(env: MultiAgentEnv, methods: Sequence[str], root: Path, budgets: BudgetSpec | None = None,
                 train_seed: int | None = None, table_eval_episodes: int | None = None, eval_seed: int = 0,
-                allow_training: bool = False, log: Callable[[str], None] = print) -> list[StudyModel]:
+                allow_training: bool = False, log: Callable[[str], None] = print,
+                programs: ProgramBudget | None = None) -> list[StudyModel]:
     """The transformer and mask function of every (method, budget) from the registry.
 
     ``root`` is the task's directory of a ``nsrl bench comm`` output (``OUT/<task>``).
-    ``table_eval_episodes`` should be that table's test episodes, so that each method finds
-    its saved evaluation instead of evaluating again (default: the task's).
+    ``table_eval_episodes`` should be that table's test episodes and ``programs`` its
+    synthesis budget, so that each method finds its saved evaluation (and a program method
+    its synthesis) instead of computing them again (defaults: the task's, the thesis's).
     """
     budgets = budgets or BudgetSpec()
     check_request([env], methods)
     budgets.check([env.name], methods)
     seed = TRAIN_SEEDS.get(env.name, 0) if train_seed is None else train_seed
-    ctx = StudyContext(env, root, seed, table_eval_episodes, eval_seed, log=log, allow_training=allow_training)
+    ctx = StudyContext(env, root, seed, table_eval_episodes, eval_seed, log=log, allow_training=allow_training,
+                       programs=programs)
     models = []
     for method in methods:
         for episodes in budgets.episodes(env, method):
@@ -386,18 +389,15 @@ def write_study(result: StudyResult, out: Path, plot: bool = True) -> list[Path]
 
         if result.study == "generalization":
             # the line plot shows the uniform sizes; asymmetric ones are in the table
-            xs = [p for p in result.points if len(set(p.value)) == 1]
-            x_of = {id(p): p.value[0] for p in xs}
+            xs = [(float(p.value[0]), p) for p in result.points if len(set(p.value)) == 1]
             metrics = ("loss", "loss_per_agent", "max_in_degree", "max_out_degree")
         else:
-            xs = list(result.points)
-            x_of = {id(p): p.value for p in xs}
+            xs = [(float(p.value), p) for p in result.points]
             metrics = ("loss", "max_in_degree", "max_out_degree")
         lines: dict[str, dict[str, list[tuple[float, MetricSummary]]]] = {k: {} for k in metrics}
-        for p in xs:
-            label = f"{p.method} ({p.train_episodes} ep)"
+        for x, p in xs:
             for k in metrics:
-                lines[k].setdefault(label, []).append((float(x_of[id(p)]), p.metrics[k]))
+                lines[k].setdefault(f"{p.method} ({p.train_episodes} ep)", []).append((x, p.metrics[k]))
         if xs:
             paths.append(plot_study_lines(lines, result.varied, out / f"{result.study}.png",
                                           title=f"{result.task}: {result.study}"))
@@ -409,7 +409,7 @@ def run_studies(task: str | MultiAgentEnv, methods: Sequence[str], out: Path, st
                 link_failures: Sequence[float] = DEFAULT_LINK_FAILURES, eval_episodes: int | None = None,
                 eval_seed: int = 0, train_seed: int | None = None, table_eval_episodes: int | None = None,
                 receiver: int = 0, attention_step: int = DEFAULT_ATTENTION_STEP, plots: bool = True,
-                allow_training: bool = False, command: str = "",
+                allow_training: bool = False, command: str = "", programs: ProgramBudget | None = None,
                 log: Callable[[str], None] = print) -> dict[str, Any]:
     """Run the requested studies on the models of ``out/<task>/models``; returns what was written.
 
@@ -432,7 +432,7 @@ def run_studies(task: str | MultiAgentEnv, methods: Sequence[str], out: Path, st
     root = out / env.name
     target = root / "studies"
     models = load_models(env, methods, root, budgets, train_seed, table_eval_episodes, eval_seed,
-                         allow_training, log)
+                         allow_training, log, programs)
     if not models:
         raise UserInputError("no method gave a model to study")
     meta = {"command": command, "date": datetime.date.today().isoformat(),

@@ -32,6 +32,9 @@ def add_parser(which: argparse._SubParsersAction) -> None:
                    help=f"which studies: {', '.join(STUDIES)} (default: all)")
     s.add_argument("--episodes", nargs="+", default=[], metavar="SPEC",
                    help="training budgets of the models to load, as for `bench comm` (N, TASK=N, TASK/METHOD=N)")
+    s.add_argument("--synth", nargs="+", default=[], metavar="KEY=VALUE",
+                   help="synthesis budget of the program methods, as for `bench comm` (the table's, so that its "
+                        "programs are found)")
     s.add_argument("--agents", nargs="+", default=None, metavar="N",
                    help="agents per group: N, or A,B,C for the left, middle and right groups (default: "
                         f"{' '.join(map(str, DEFAULT_GROUP_SIZES))})")
@@ -53,6 +56,7 @@ def add_parser(which: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from nsrl.bench.comm import BudgetSpec
+    from nsrl.bench.comm_methods import ProgramBudget
     from nsrl.bench.comm_studies import (
         DEFAULT_GROUP_SIZES,
         DEFAULT_LINK_FAILURES,
@@ -75,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
                           failures, eval_episodes=args.eval_episodes, eval_seed=args.eval_seed,
                           train_seed=args.train_seed, table_eval_episodes=args.table_eval_episodes,
                           receiver=args.receiver, attention_step=args.step, plots=not args.no_plots,
-                          command=command)
+                          command=command, programs=ProgramBudget.parse(args.synth))
     for paths in written.values():
         print("wrote " + ", ".join(str(p) for p in paths))
     return 0

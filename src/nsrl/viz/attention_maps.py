@@ -84,8 +84,12 @@ def plot_attention_maps(panels: Sequence[AttentionPanel], receiver: int, path: s
 def plot_attention_matrices(panels: Sequence[AttentionPanel], path: str | Path, title: str = "") -> Path:
     """Receiver (y) × sender (x) attention weights of the real agents, per method and round."""
     rounds = max(p.attention.shape[0] for p in panels)
-    fig = new_figure(3.2 * rounds + 0.8, 3.0 * len(panels))
-    axes = fig.subplots(len(panels), rounds, squeeze=False)
+    if rounds == 1:  # one row of methods
+        fig = new_figure(3.2 * len(panels) + 0.8, 3.2)
+        axes = fig.subplots(1, len(panels), squeeze=False).T
+    else:  # one row per method, one column per round (Fig. 7-6)
+        fig = new_figure(3.2 * rounds + 0.8, 3.0 * len(panels))
+        axes = fig.subplots(len(panels), rounds, squeeze=False)
     image = None
     for row, panel in zip(axes, panels):
         real = np.flatnonzero(panel.agent_mask)
