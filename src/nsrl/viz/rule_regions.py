@@ -93,7 +93,9 @@ def rule_region_figure(program: AttentionProgram, node: Sequence[float], edge_ro
                 image = ax.imshow(score, extent=box, origin="lower", cmap="Blues", alpha=0.9,
                                   interpolation="nearest")
                 if region.any():
-                    fig.colorbar(image, ax=ax, shrink=0.7, label="map score")
+                    bar = fig.colorbar(image, ax=ax, shrink=0.7)
+                    bar.set_label("map score", fontsize=7)
+                    bar.ax.tick_params(labelsize=7)
             ax.scatter(others[:, 0], others[:, 1], s=9, color="0.35", zorder=3)
             ax.scatter([0.0], [0.0], s=40, color="red", zorder=4)
             if len(goals):
