@@ -67,7 +67,8 @@ from nsrl.envs.base import Params
 from nsrl.envs.multiagent.base import MultiAgentEnv, Observation
 from nsrl.errors import UserInputError
 from nsrl.learn import comm_checkpoint
-from nsrl.learn.comm_teacher import GRAD_COMPILER_OPTIONS, Progress
+from nsrl.learn.comm_rollout import episode_randomness
+from nsrl.learn.comm_teacher import GRAD_COMPILER_OPTIONS, Progress, run_updates
 from nsrl.models.masks import AttentionMask, communication_degrees
 from nsrl.models.transformer import CommTransformer, TransformerConfig
 
@@ -213,12 +214,8 @@ def rl_episode(model: CommTransformer, policy: CommPolicy, env: MultiAgentEnv, p
     returns what the policy gradient needs.
     """
     bptt = env.comm_defaults.bptt
-    count = params["agent_mask"].shape[0]
     real = params["agent_mask"]
-    step_keys = jax.vmap(lambda k: jax.random.split(k, 4))(jax.random.split(key, env.horizon))
-    noise = (jax.vmap(lambda k: env.observation_noise(k, count))(step_keys[:, 0])
-             if env.noise_std > 0 else None)
-    dropout = jax.vmap(lambda k: model.dropout_masks(k, count))(step_keys[:, 3]) if train else None
+    step_keys, noise, dropout = episode_randomness(model, env, params, key, train=train)
 
     @functools.partial(jax.checkpoint, prevent_cse=False)
     def step(state: Array, inputs: tuple) -> tuple[Array, tuple]:
@@ -358,40 +355,22 @@ class CommRLTrainer:
         update = _make_update(env, c.configs, c.samples, c.learning_rate, c.policy_learning_rate,
                               float(c.comm_cost))
         update_keys = jax.random.PRNGKey(seed + 1)
-        total_updates = total // c.batch_size
-        start = time.perf_counter()
-        last_saved = updates_done
 
-        def save(updates: int) -> None:
-            if checkpoint_dir is None:
-                return
-            save_checkpoint(checkpoint_dir, model, policy, opt_state, {
-                **record, "episodes_total": total, "episodes_done": updates * c.batch_size,
-                "updates_done": updates, "complete": updates >= total_updates,
-                "elapsed_seconds": elapsed_before + time.perf_counter() - start, "history": history})
+        def step(state: tuple, u: int) -> tuple[tuple, tuple[float, ...]]:
+            model, policy, opt_state, stats = update(*state, jax.random.fold_in(update_keys, u))
+            return (model, policy, opt_state), tuple(float(x) for x in stats)  # loss, in-, out-degree
 
-        every = math.ceil(c.checkpoint_every / c.batch_size)
-        done = updates_done
-        try:
-            for u in range(updates_done, total_updates):
-                model, policy, opt_state, stats = update(model, policy, opt_state,
-                                                         jax.random.fold_in(update_keys, u))
-                done = u + 1
-                loss, degree_in, degree_out = (float(x) for x in stats)
-                loss_per_step = loss / env.horizon
-                history.append([done * c.batch_size, loss_per_step, degree_in, degree_out])
-                if callback is not None:
-                    callback(Progress(done * c.batch_size, total, loss_per_step,
-                                      elapsed_before + time.perf_counter() - start))
-                if done - last_saved >= every:
-                    save(done)
-                    last_saved = done
-        except KeyboardInterrupt:
-            if done > last_saved:
-                save(done)
-            raise
-        if last_saved < total_updates:
-            save(total_updates)
+        def save(state: tuple, updates: int, elapsed: float) -> None:
+            if checkpoint_dir is not None:
+                save_checkpoint(checkpoint_dir, *state, {
+                    **record, "episodes_total": total, "episodes_done": updates * c.batch_size,
+                    "updates_done": updates, "complete": updates * c.batch_size >= total,
+                    "elapsed_seconds": elapsed, "history": history})
+
+        model, policy, opt_state = run_updates(
+            step, (model, policy, opt_state), updates_done=updates_done, total=total, batch_size=c.batch_size,
+            horizon=env.horizon, checkpoint_every=c.checkpoint_every, history=history, save=save,
+            callback=callback, elapsed_before=elapsed_before)
         return model, policy
 
     def _record(self, env: MultiAgentEnv, seed: int) -> dict[str, Any]:

@@ -35,6 +35,24 @@ class EpisodeStats(NamedTuple):
     max_out_degree: Array  # the same for out-degree
 
 
+def episode_randomness(model: CommTransformer, env: MultiAgentEnv, params: Params, key: Array, *,
+                       train: bool) -> tuple[Array, Array | None, Array | None]:
+    """The per-step keys of an episode and its observation noise and dropout masks.
+
+    Step t uses the keys ``split(split(key, T)[t], 4)`` for observation noise, links, the
+    mask and dropout. The noise and the dropout masks of all steps are drawn here at once
+    (vmap over the steps): the same numbers as drawing them step by step, but outside the
+    loop, so that a rematerialised step does not draw them again. ``None`` where the task
+    has no observation noise or the model runs without dropout (``train=False``).
+    """
+    count = params["agent_mask"].shape[0]
+    step_keys = jax.vmap(lambda k: jax.random.split(k, 4))(jax.random.split(key, env.horizon))
+    noise = (jax.vmap(lambda k: env.observation_noise(k, count))(step_keys[:, 0])
+             if env.noise_std > 0 else None)
+    dropout = jax.vmap(lambda k: model.dropout_masks(k, count))(step_keys[:, 3]) if train else None
+    return step_keys, noise, dropout
+
+
 def run_episode(model: CommTransformer, env: MultiAgentEnv, mask_fn: MaskFn, params: Params,
                 key: Array, *, train: bool, bptt: str | None = None) -> EpisodeStats:
     """Run one episode of ``env.horizon`` steps from ``env.init(params)``.
@@ -47,15 +65,7 @@ def run_episode(model: CommTransformer, env: MultiAgentEnv, mask_fn: MaskFn, par
     if bptt not in ("episode", "step"):
         raise ValueError(f"bptt must be 'episode' or 'step', got {bptt!r}")
 
-    count = params["agent_mask"].shape[0]
-    # Step t uses the keys split(split(key, T)[t], 4) for observation noise, links, the mask
-    # and dropout. The noise and the dropout masks of all steps are drawn here at once
-    # (vmap over the steps): the same numbers as drawing them step by step, but outside the
-    # loop, so the rematerialised step below does not draw them again.
-    step_keys = jax.vmap(lambda k: jax.random.split(k, 4))(jax.random.split(key, env.horizon))
-    noise = (jax.vmap(lambda k: env.observation_noise(k, count))(step_keys[:, 0])
-             if env.noise_std > 0 else None)
-    dropout = jax.vmap(lambda k: model.dropout_masks(k, count))(step_keys[:, 3]) if train else None
+    step_keys, noise, dropout = episode_randomness(model, env, params, key, train=train)
 
     # Rematerialised: the backward pass recomputes each step from its state instead of
     # storing its (N, N, d) intermediate arrays for all T steps; moving those through memory

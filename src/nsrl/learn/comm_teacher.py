@@ -177,43 +177,22 @@ class CommTeacher:
                   if c.compact_agents and env.per_agent_params else
                   _make_update(env, self.mask(env), c.learning_rate, c.batch_size))
         update_keys = jax.random.PRNGKey(seed + 1)
-        total_updates = total // c.batch_size
-        start = time.perf_counter()
-        last_saved = updates_done
 
-        def save(updates: int) -> None:
-            if checkpoint_dir is None:
-                return
-            comm_checkpoint.save_checkpoint(checkpoint_dir, model, opt_state, {
-                **record,
-                "episodes_total": total,
-                "episodes_done": updates * c.batch_size,
-                "updates_done": updates,
-                "complete": updates >= total_updates,
-                "elapsed_seconds": elapsed_before + time.perf_counter() - start,
-                "history": history,
-            })
+        def step(state: tuple, u: int) -> tuple[tuple, tuple[float, ...]]:
+            model, opt_state, loss = update(*state, jax.random.fold_in(update_keys, u))
+            return (model, opt_state), (float(loss),)
 
-        every = math.ceil(c.checkpoint_every / c.batch_size)
-        done = updates_done
-        try:
-            for u in range(updates_done, total_updates):
-                model, opt_state, loss = update(model, opt_state, jax.random.fold_in(update_keys, u))
-                done = u + 1
-                loss_per_step = float(loss) / env.horizon
-                history.append([done * c.batch_size, loss_per_step])
-                if callback is not None:
-                    callback(Progress(done * c.batch_size, total, loss_per_step,
-                                      elapsed_before + time.perf_counter() - start))
-                if done - last_saved >= every:
-                    save(done)
-                    last_saved = done
-        except KeyboardInterrupt:
-            if done > last_saved:  # keep every finished update: --resume continues from here
-                save(done)
-            raise
-        if last_saved < total_updates:
-            save(total_updates)
+        def save(state: tuple, updates: int, elapsed: float) -> None:
+            if checkpoint_dir is not None:
+                comm_checkpoint.save_checkpoint(checkpoint_dir, *state, {
+                    **record, "episodes_total": total, "episodes_done": updates * c.batch_size,
+                    "updates_done": updates, "complete": updates * c.batch_size >= total,
+                    "elapsed_seconds": elapsed, "history": history})
+
+        model, opt_state = run_updates(step, (model, opt_state), updates_done=updates_done, total=total,
+                                       batch_size=c.batch_size, horizon=env.horizon,
+                                       checkpoint_every=c.checkpoint_every, history=history, save=save,
+                                       callback=callback, elapsed_before=elapsed_before)
         return model
 
     @staticmethod
@@ -246,6 +225,46 @@ class CommTeacher:
             if teacher.get(field) != record["teacher"][field]:
                 raise UserInputError(f"cannot resume {directory}: it was trained with {field} = "
                                      f"{teacher.get(field)!r}, this run asks for {record['teacher'][field]!r}")
+
+
+def run_updates(step: Callable[[Any, int], tuple[Any, tuple[float, ...]]], state: Any, *, updates_done: int,
+                total: int, batch_size: int, horizon: int, checkpoint_every: int, history: list[list[float]],
+                save: Callable[[Any, int, float], None], callback: Callable[[Progress], None] | None,
+                elapsed_before: float) -> Any:
+    """The update loop shared by the communication trainers, with its checkpoints.
+
+    ``step(state, u)`` runs update ``u`` and returns the new state and its statistics, the
+    episodes' summed loss first; each update appends ``[episodes done, loss per step, *rest]``
+    to ``history``. ``save(state, updates, elapsed_seconds)`` is called every
+    ``checkpoint_every`` episodes, at the end, and on an interruption (Ctrl-C) after the last
+    finished update, so that ``--resume`` continues from there.
+    """
+    total_updates = total // batch_size
+    every = math.ceil(checkpoint_every / batch_size)
+    start = time.perf_counter()
+    last_saved = done = updates_done
+
+    def elapsed() -> float:
+        return elapsed_before + time.perf_counter() - start
+
+    try:
+        for u in range(updates_done, total_updates):
+            state, stats = step(state, u)
+            done = u + 1
+            loss_per_step = stats[0] / horizon
+            history.append([done * batch_size, loss_per_step, *stats[1:]])
+            if callback is not None:
+                callback(Progress(done * batch_size, total, loss_per_step, elapsed()))
+            if done - last_saved >= every:
+                save(state, done, elapsed())
+                last_saved = done
+    except KeyboardInterrupt:
+        if done > last_saved:  # keep every finished update
+            save(state, done, elapsed())
+        raise
+    if last_saved < total_updates:
+        save(state, total_updates, elapsed())
+    return state
 
 
 @functools.lru_cache(maxsize=16)
