@@ -16,20 +16,10 @@ from nsrl.bench.comm import BudgetSpec, plotted_episode, record_positions, run_c
 from nsrl.bench.comm_methods import COMM_METHODS, register_comm_method
 from nsrl.cli import main
 from nsrl.envs.multiagent import make
-from nsrl.envs.multiagent.random_cross import RandomCross
 from nsrl.errors import UserInputError
 from nsrl.learn.comm_teacher import CommTeacher
 
-
-class TinyCross(RandomCross):
-    """random-cross with a 12-step horizon, training on group 0 alone, two test settings."""
-
-    horizon = 12
-    test_settings = ("0", "0,2")
-    test_episodes = 2
-
-    def sample_setting(self, key):
-        return super().setting_array("0")
+from tiny_comm import TinyCross
 
 
 ENV = TinyCross(name="tiny-cross")

@@ -18,7 +18,6 @@ from nsrl.bench import comm_methods
 from nsrl.bench.comm import BudgetSpec, ordered, run_comm
 from nsrl.bench.comm_methods import SMOKE_PROGRAM_BUDGET, ProgramBudget
 from nsrl.cli import main
-from nsrl.envs.multiagent.random_cross import RandomCross
 from nsrl.errors import UserInputError
 from nsrl.learn import attention_synth
 from nsrl.learn.attention_pipeline import build_communication, load_communication
@@ -27,16 +26,7 @@ from nsrl.learn.comm_teacher import CommTeacher, CommTeacherConfig
 from nsrl.models.transformer import CommTransformer
 from nsrl.programs.attention import AttentionProgram
 
-
-class TinyCross(RandomCross):
-    """random-cross with a 12-step horizon, training on group 0 alone, two test settings."""
-
-    horizon = 12
-    test_settings = ("0", "0,2")
-    test_episodes = 2
-
-    def sample_setting(self, key):
-        return super().setting_array("0")
+from tiny_comm import TinyCross
 
 
 ENV = TinyCross(name="tiny-cross")

@@ -102,3 +102,16 @@ def _write(path: Path, write: Any) -> None:
     with open(tmp, "wb") as f:
         write(f)
     os.replace(tmp, path)
+
+
+def check_checkpoint_dir(checkpoint_dir: str | Path | None, resume: bool) -> None:
+    """Raise :class:`UserInputError` unless a training run can use ``checkpoint_dir`` as asked.
+
+    Without ``resume`` the directory must not hold a checkpoint yet; with it, it must.
+    """
+    exists = checkpoint_dir is not None and has_checkpoint(checkpoint_dir)
+    if exists and not resume:
+        raise UserInputError(f"{checkpoint_dir} already holds a checkpoint; pass --resume to continue "
+                             "it or choose another output directory")
+    if resume and not exists:
+        raise UserInputError(f"nothing to resume: no checkpoint in {checkpoint_dir}")

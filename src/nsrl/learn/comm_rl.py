@@ -297,7 +297,7 @@ class CommRLTrainer:
     @staticmethod
     def check_checkpoint_dir(checkpoint_dir: str | Path | None, resume: bool) -> None:
         """Raise :class:`UserInputError` unless :meth:`fit` can use ``checkpoint_dir`` as asked."""
-        check_checkpoint_dir(checkpoint_dir, resume)
+        comm_checkpoint.check_checkpoint_dir(checkpoint_dir, resume)
 
     def degree_bound(self, env: MultiAgentEnv) -> int:
         return env.comm_defaults.degree_bound if self.config.degree_bound is None else self.config.degree_bound
@@ -339,7 +339,7 @@ class CommRLTrainer:
         opt_model, opt_policy = self._optimizers()
         total = self.total_episodes(env)
         record = self._record(env, seed)
-        check_checkpoint_dir(checkpoint_dir, resume)
+        comm_checkpoint.check_checkpoint_dir(checkpoint_dir, resume)
         if resume:
             model, policy, opt_state, saved = load_training(checkpoint_dir, self._optimizers())
             self._check_compatible(saved, record, checkpoint_dir)
@@ -452,15 +452,6 @@ def _make_update(env: MultiAgentEnv, configs: int, samples: int, learning_rate: 
 
 
 # -- checkpoints ----------------------------------------------------------------------------
-def check_checkpoint_dir(checkpoint_dir: str | Path | None, resume: bool) -> None:
-    """Raise :class:`UserInputError` unless a run can use ``checkpoint_dir`` as asked."""
-    exists = checkpoint_dir is not None and comm_checkpoint.has_checkpoint(checkpoint_dir)
-    if exists and not resume:
-        raise UserInputError(f"{checkpoint_dir} already holds a checkpoint; pass --resume to continue "
-                             "it or choose another output directory")
-    if resume and not exists:
-        raise UserInputError(f"nothing to resume: no checkpoint in {checkpoint_dir}")
-
 
 def save_checkpoint(directory: str | Path, model: CommTransformer, policy: CommPolicy, opt_state: tuple,
                     state: dict[str, Any]) -> None:

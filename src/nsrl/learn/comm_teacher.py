@@ -198,12 +198,7 @@ class CommTeacher:
     @staticmethod
     def check_checkpoint_dir(checkpoint_dir: str | Path | None, resume: bool) -> None:
         """Raise :class:`UserInputError` unless ``fit`` can use ``checkpoint_dir`` as asked."""
-        exists = checkpoint_dir is not None and comm_checkpoint.has_checkpoint(checkpoint_dir)
-        if exists and not resume:
-            raise UserInputError(f"{checkpoint_dir} already holds a checkpoint; pass --resume to continue "
-                                 "it or choose another output directory")
-        if resume and not exists:
-            raise UserInputError(f"nothing to resume: no checkpoint in {checkpoint_dir}")
+        comm_checkpoint.check_checkpoint_dir(checkpoint_dir, resume)
 
     def _record(self, env: MultiAgentEnv, seed: int) -> dict[str, Any]:
         return {
