@@ -263,3 +263,8 @@ def test_threaded_gradients_give_the_same_model(uninterrupted, threads):
 def test_parallel_episodes_must_be_positive():
     with pytest.raises(UserInputError, match="parallel_episodes"):
         CommTeacher(replace(TINY, parallel_episodes=0))
+
+
+def test_training_refuses_a_task_where_every_link_fails():
+    with pytest.raises(UserInputError, match="every communication link fails"):
+        CommTeacher(TINY).fit(ShortCross(name="dead-links", link_failure=1.0), seed=0)

@@ -177,11 +177,8 @@ def variant(env: MultiAgentEnv, group_sizes: Sequence[int] | None = None,
         name = f"{root}[p={p:g}]"
     memo = (type(env), name, kwargs["degree_bound"])
     if memo not in _VARIANTS:
-        # The constructor rejects p = 1 (nothing can be learned without links); for evaluation,
-        # p = 1 means every link is broken, which the same code path gives: links are kept where
-        # a uniform draw in [0, 1) is ≥ p, never for p = 1.
-        made = type(env)(name=name, link_failure=0.0 if p >= 1.0 else p, **kwargs)
-        made.link_failure = p
+        # p = 1 breaks every link: a uniform draw in [0, 1) is never ≥ 1 (training refuses it)
+        made = type(env)(name=name, link_failure=p, **kwargs)
         _VARIANTS[memo] = made
         _VARIANT_ROOTS[id(made)] = root
     return _VARIANTS[memo]

@@ -68,7 +68,7 @@ from nsrl.envs.multiagent.base import MultiAgentEnv, Observation
 from nsrl.errors import UserInputError
 from nsrl.learn import comm_checkpoint
 from nsrl.learn.comm_rollout import episode_randomness
-from nsrl.learn.comm_teacher import GRAD_COMPILER_OPTIONS, Progress, run_updates
+from nsrl.learn.comm_teacher import GRAD_COMPILER_OPTIONS, Progress, check_trainable, run_updates
 from nsrl.models.masks import AttentionMask, communication_degrees
 from nsrl.models.transformer import CommTransformer, TransformerConfig
 
@@ -335,6 +335,7 @@ class CommRLTrainer:
             resume: bool = False, callback: Callable[[Progress], None] | None = None
             ) -> tuple[CommTransformer, CommPolicy]:
         """Train and return ``(transformer, policy)``; checkpoints and resume as ``CommTeacher.fit``."""
+        check_trainable(env)
         c = self.config
         opt_model, opt_policy = self._optimizers()
         total = self.total_episodes(env)

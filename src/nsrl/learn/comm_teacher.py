@@ -156,6 +156,7 @@ class CommTeacher:
         seed and settings; the episode target may grow). Without ``resume`` the directory
         must not already hold a checkpoint.
         """
+        check_trainable(env)
         c = self.config
         optimizer = optax.adam(c.learning_rate)
         total = self.total_episodes(env)
@@ -220,6 +221,12 @@ class CommTeacher:
             if teacher.get(field) != record["teacher"][field]:
                 raise UserInputError(f"cannot resume {directory}: it was trained with {field} = "
                                      f"{teacher.get(field)!r}, this run asks for {record['teacher'][field]!r}")
+
+
+def check_trainable(env: MultiAgentEnv) -> None:
+    """Raise :class:`UserInputError` if nothing can be learned on ``env`` (every link broken)."""
+    if env.link_failure >= 1.0:
+        raise UserInputError(f"cannot train on {env.name}: every communication link fails (link_failure = 1)")
 
 
 def run_updates(step: Callable[[Any, int], tuple[Any, tuple[float, ...]]], state: Any, *, updates_done: int,

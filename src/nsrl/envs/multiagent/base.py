@@ -100,8 +100,8 @@ class MultiAgentEnv(abc.ABC):
 
     def __init__(self, *, name: str | None = None, link_failure: float = 0.0,
                  degree_bound: int | None = None) -> None:
-        if not 0.0 <= link_failure < 1.0:
-            raise EnvError(f"link_failure must be in [0, 1), got {link_failure}")
+        if not 0.0 <= link_failure <= 1.0:  # 1: every link broken (evaluation only; training refuses it)
+            raise EnvError(f"link_failure must be in [0, 1], got {link_failure}")
         if name is not None:
             self.name = name
         #: probability that one directed communication link is broken at one step
