@@ -50,3 +50,25 @@ def test_resume_without_checkpoint_is_a_clear_error(tmp_path):
 
     with pytest.raises(UserInputError, match="no checkpoint"):
         AdaptiveTeaching(TINY).fit(make("car"), seed=3, checkpoint_dir=tmp_path, resume=True)
+
+
+def test_a_checkpoint_from_before_teacher_methods_resumes_as_a_gradient_run(tmp_path, uninterrupted):
+    import json
+    import shutil
+
+    from nsrl.errors import UserInputError
+
+    env = make("car")
+    AdaptiveTeaching(replace(TINY, max_iterations=1)).fit(env, seed=3, checkpoint_dir=tmp_path)
+    path = tmp_path / "checkpoint.json"
+    state = json.loads(path.read_text())
+    for key in ("method", "cem_population", "cem_elites", "cem_sigma"):
+        del state["config"]["teacher"][key]
+    path.write_text(json.dumps(state))
+    cem = tmp_path / "cem"
+    shutil.copytree(tmp_path, cem, ignore=shutil.ignore_patterns("cem"))
+    resumed = AdaptiveTeaching(TINY).fit(env, seed=3, checkpoint_dir=tmp_path, resume=True)
+    assert resumed.machine.to_dict() == uninterrupted.machine.to_dict()
+    with pytest.raises(UserInputError, match="configuration"):  # it was not a CEM run
+        AdaptiveTeaching(replace(TINY, teacher=replace(TINY.teacher, method="cem"))).fit(
+            env, seed=3, checkpoint_dir=cem, resume=True)

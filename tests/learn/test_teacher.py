@@ -60,3 +60,46 @@ def test_selection_at_base_step_never_picks_a_worse_plan():
     obj_on = _selection_objective(env, chosen_on, params, inits, on)
     obj_off = _selection_objective(env, chosen_off, params, inits, on)
     assert np.all(obj_on <= obj_off + 1e-3 * np.abs(obj_off) + 1e-4)
+
+
+def _plan_objective(env, plans, params, inits, lam):
+    """λ·L at the plans' own steps (no references: log p = 0)."""
+    from nsrl.learn.loopfree import plan_cost
+
+    costs = jax.vmap(lambda pl, p, x: plan_cost(env, pl, p, x, 20).task_loss(0.0))(plans, params, inits)
+    return lam * np.asarray(costs)
+
+
+def test_cem_teacher_improves_on_its_start_and_is_deterministic():
+    env = make("pendulum")
+    k, segments = 2, 6
+    params, inits = sample_episodes(env, jax.random.PRNGKey(0), "train", k)
+    refs = empty_references(k, 1, segments, env.action_dim)
+    warm = random_plans(jax.random.PRNGKey(1), (k, 1), segments, env.action_dim)
+    cfg = TeacherConfig(method="cem", restarts=1, iterations=6, cem_population=6, cem_elites=2,
+                        select_at_base_step=False)
+    key = jax.random.PRNGKey(2)
+    first = optimize_teachers(env, params, inits, warm, jnp.ones((k, 1), bool), refs, key, cfg, 20, 0.0)
+    again = optimize_teachers(env, params, inits, warm, jnp.ones((k, 1), bool), refs, key, cfg, 20, 0.0)
+    np.testing.assert_array_equal(np.asarray(first.plans.u), np.asarray(again.plans.u))
+    start = _plan_objective(env, jax.tree_util.tree_map(lambda a: a[:, 0], warm), params, inits, cfg.lam)
+    found = _plan_objective(env, first.plans, params, inits, cfg.lam)
+    np.testing.assert_allclose(found, np.asarray(first.objective), rtol=1e-5)
+    assert np.all(found <= start + 1e-6) and np.any(found < 0.9 * start)
+
+
+def test_teacher_method_is_checked_and_taken_from_the_benchmark():
+    import pytest
+
+    from nsrl.errors import UserInputError
+    from nsrl.learn.adaptive import AdaptiveConfig
+
+    with pytest.raises(UserInputError, match="unknown teacher method"):
+        TeacherConfig(method="newton")
+    with pytest.raises(UserInputError, match="elites"):
+        TeacherConfig(method="cem", cem_population=2, cem_elites=3)
+    swimmer = AdaptiveConfig.for_env(make("swimmer"))
+    assert swimmer.num_teachers == 4 and swimmer.teacher.restarts == 6
+    assert swimmer.resolved(make("swimmer")).teacher.method == "cem"
+    car = AdaptiveConfig.for_env(make("car"))
+    assert car == AdaptiveConfig() and car.resolved(make("car")).teacher.method == "adam"

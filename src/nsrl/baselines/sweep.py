@@ -73,7 +73,7 @@ def _adaptive_point(d_min: float, split, run_dir: Path, budget: str, episodes: i
     env = car_with_train_range(d_min)
     record = cached_record(run_dir, budget)
     if record is None:
-        record = learn(env, seed, run_dir, budget_config(budget), budget)
+        record = learn(env, seed, run_dir, budget_config(budget, env), budget)
     machine = StateMachine.load(run_dir / "policy.json")
     train = evaluate(env, machine, split, episodes, seed=EVAL_SEED)
     test = evaluate(env, machine, "test", episodes, seed=EVAL_SEED)

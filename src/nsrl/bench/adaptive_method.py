@@ -37,7 +37,7 @@ from nsrl.learn.adaptive import AdaptiveConfig, AdaptiveTeaching
 from nsrl.learn.teacher import TeacherConfig
 from nsrl.programs.statemachine import StateMachine
 
-#: Learning budgets by name.
+#: Learning budgets by name; ``"default"`` is each benchmark's ``AdaptiveConfig.for_env``.
 BUDGETS: dict[str, AdaptiveConfig] = {
     "default": AdaptiveConfig(),
     "smoke": AdaptiveConfig(num_teachers=2, max_iterations=1, reference_samples=4, rho=2,
@@ -48,8 +48,10 @@ BUDGETS: dict[str, AdaptiveConfig] = {
 EVAL_SEED = 1
 
 
-def budget_config(budget: str) -> AdaptiveConfig:
-    """The :class:`AdaptiveConfig` of a named budget."""
+def budget_config(budget: str, env: Env | None = None) -> AdaptiveConfig:
+    """The :class:`AdaptiveConfig` of a named budget (``"default"``: ``env``'s own)."""
+    if budget == "default" and env is not None:
+        return AdaptiveConfig.for_env(env)
     try:
         return BUDGETS[budget]
     except KeyError:
@@ -113,7 +115,7 @@ def learn(env: Env, seed: int, run_dir: Path, cfg: AdaptiveConfig, budget: str) 
 def adaptive(env_name: str, seed: int, run_dir: Path, budget: str, episodes: int) -> MethodOutcome:
     """Adaptive teaching with the environment's default configuration."""
     env = make(env_name)
-    cfg = budget_config(budget)
+    cfg = budget_config(budget, env)
     run_dir = Path(run_dir)
     record = cached_record(run_dir, budget)
     cached = record is not None

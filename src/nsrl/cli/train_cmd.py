@@ -19,6 +19,7 @@ from nsrl.envs import Env, make
 from nsrl.errors import UserInputError
 from nsrl.evaluation import evaluate, sample_episodes
 from nsrl.learn.adaptive import AdaptiveConfig, AdaptiveTeaching, FitResult, IterationRecord
+from nsrl.learn.teacher import TEACHER_METHODS
 from nsrl.programs.executor import compile_machine
 from nsrl.programs.statemachine import StateMachine, to_text
 from nsrl.rollout import record_rollout
@@ -40,7 +41,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--teachers", type=int, default=None, help="training initial states per iteration (default 10)")
     p.add_argument("--teacher-restarts", type=int, default=None,
                    help="optimized plans per teacher, warm starts included (default 24; must exceed rho + 1)")
-    p.add_argument("--teacher-steps", type=int, default=None, help="Adam steps per teacher optimization (default 120)")
+    p.add_argument("--teacher-steps", type=int, default=None,
+                   help="Adam steps (CEM: generations) per teacher optimization (default 120)")
+    p.add_argument("--teacher-method", choices=TEACHER_METHODS, default=None,
+                   help="adam: gradient through the simulator; cem: derivative-free "
+                        "(default: the benchmark's, cem for the swimmer)")
     p.add_argument("--reference-samples", type=int, default=None,
                    help="student rollouts sampled per teacher for its references (default 100)")
     p.add_argument("--rho", type=int, default=None, help="reference traces kept per teacher (default 10)")
@@ -54,8 +59,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def config_from_args(args: argparse.Namespace) -> AdaptiveConfig:
-    cfg = AdaptiveConfig()
+def config_from_args(args: argparse.Namespace, env: Env) -> AdaptiveConfig:
+    """The benchmark's default configuration (:meth:`AdaptiveConfig.for_env`) with the flags applied."""
+    cfg = AdaptiveConfig.for_env(env)
     if args.max_iterations is not None:
         cfg = replace(cfg, max_iterations=args.max_iterations)
     if args.teachers is not None:
@@ -65,7 +71,7 @@ def config_from_args(args: argparse.Namespace) -> AdaptiveConfig:
     # Budget flags (small values make quick smoke runs).
     sizes = {"reference_samples": args.reference_samples, "rho": args.rho,
              "validation_rollouts": args.validation_rollouts}
-    teacher = {"restarts": args.teacher_restarts, "iterations": args.teacher_steps}
+    teacher = {"restarts": args.teacher_restarts, "iterations": args.teacher_steps, "method": args.teacher_method}
     flags = {"--reference-samples": args.reference_samples, "--rho": args.rho,
              "--validation-rollouts": args.validation_rollouts, "--teacher-restarts": args.teacher_restarts,
              "--teacher-steps": args.teacher_steps}
@@ -89,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise UserInputError(f"cannot create output directory {str(out)!r}: {exc.strerror}") from None
-    cfg = config_from_args(args)
+    cfg = config_from_args(args, env)
     started = time.perf_counter()
     result = _fit(env, cfg, args, out)
     learn_seconds = time.perf_counter() - started

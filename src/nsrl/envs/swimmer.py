@@ -228,8 +228,17 @@ class Swimmer(Env):
     }
     # 1000 mode switches, 20 steps · test_dt_scale 2 per mode; 50 s at 0.04 s per step.
     caps = EvalCaps(max_switches=1000, steps_per_mode=40, max_steps=round(DURATION / (PHYSICS_STEP * FRAME_SKIP)))
+    # The gradient through 400 RK4 control steps of MJX took 3 min 51 s to compile and a tiny
+    # 2-teacher budget did not finish one iteration in 15 min on the 2-core machine, so the
+    # teacher is derivative-free (CEM) here, with a budget sized to a forward step of ≈ 0.2 ms.
+    # Edge pruning is off: it validates every candidate removal of up to 12 edges per round
+    # (20 episodes of 1250 MJX steps each), and had not finished after 10 min.
     learn_defaults = LearnDefaults(
-        num_modes=4, num_segments=20, steps_per_segment=20, guard_depth=2, time_weight=0.0
+        num_modes=4, num_segments=20, steps_per_segment=20, guard_depth=2, time_weight=0.0,
+        teacher_method="cem",
+        budget=(("num_teachers", 4), ("rho", 4), ("reference_samples", 20), ("validation_rollouts", 20),
+                ("max_iterations", 8), ("prune_edges", False), ("teacher.restarts", 6),
+                ("teacher.iterations", 10)),
     )
 
     def sample_params(self, key: Array, split: SplitSpec = "train") -> Params:

@@ -28,7 +28,7 @@ import json
 import os
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -85,6 +85,21 @@ class AdaptiveConfig:
     teacher: TeacherConfig = field(default_factory=TeacherConfig)
     student: StudentConfig = field(default_factory=StudentConfig)
 
+    @classmethod
+    def for_env(cls, env: Env) -> "AdaptiveConfig":
+        """The default configuration of ``nsrl train`` for ``env``: the library's defaults with
+        the benchmark's own budget settings (``LearnDefaults.budget``) in place."""
+        top: dict[str, Any] = {}
+        teacher: dict[str, Any] = {}
+        for name, value in env.learn_defaults.budget:
+            group, _, field_name = name.rpartition(".")
+            target = teacher if group == "teacher" else top
+            if group not in ("", "teacher") or field_name not in {f.name for f in fields(
+                    TeacherConfig if group == "teacher" else cls)}:
+                raise ValueError(f"{env.name}: unknown budget setting {name!r}")
+            target[field_name] = value
+        return replace(cls(**top), teacher=replace(TeacherConfig(), **teacher))
+
     def resolved(self, env: Env) -> "AdaptiveConfig":
         d = env.learn_defaults
         cfg = replace(
@@ -96,6 +111,8 @@ class AdaptiveConfig:
             time_weight=d.time_weight if self.time_weight is None else self.time_weight,
         )
         student = replace(cfg.student, num_modes=cfg.num_modes, guard_atoms=cfg.guard_atoms)
+        if cfg.teacher.method is None:
+            cfg = replace(cfg, teacher=replace(cfg.teacher, method=d.teacher_method))
         if cfg.num_teachers < 1 or cfg.segments < 1 or cfg.steps_per_segment < 1 or cfg.max_iterations < 1:
             raise UserInputError("teachers, segments, steps per segment and iterations must be positive")
         return replace(cfg, student=student)
@@ -393,6 +410,11 @@ class _Run:
         # A resumed run may raise the iteration limit; every other setting must match.
         saved = dict(state.get("config") or {}, max_iterations=None)
         wanted = dict(json.loads(json.dumps(self.cfg.to_dict())), max_iterations=None)
+        teacher = saved.get("teacher")
+        if isinstance(teacher, dict) and "method" not in teacher:
+            # written before the teacher had a method: a gradient run, the CEM settings unused
+            saved["teacher"] = {**{k: v for k, v in wanted.get("teacher", {}).items() if k.startswith("cem_")},
+                                **teacher, "method": "adam"}
         if state.get("seed") != self.seed or saved != wanted:
             raise UserInputError(f"checkpoint {path} was written with another seed or configuration")
         self.iteration, self.since_restart = state["iteration"], state["since_restart"]

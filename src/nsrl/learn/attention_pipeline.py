@@ -21,6 +21,7 @@ own caching.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import time
 from collections.abc import Callable, Sequence
@@ -36,7 +37,7 @@ from nsrl.envs.multiagent import make
 from nsrl.errors import UserInputError
 from nsrl.learn import comm_checkpoint
 from nsrl.learn.attention_dt import fit_tree_mask
-from nsrl.learn.attention_retrain import RETRAIN_EPISODES, retrain
+from nsrl.learn.attention_retrain import RETRAIN_EPISODES, RetrainStart, retrain, retrain_optimizer
 from nsrl.learn.attention_synth import (
     LAMBDA_GRID,
     RULES_GRID,
@@ -220,21 +221,51 @@ def retrain_communication(env: Any, teacher: CommTransformer, communication: Com
                           provenance: dict[str, Any] | None = None) -> tuple[CommTransformer, float]:
     """Retrain every parameter with the communication policy in place (thesis §5.2, eq. 3.5–3.7).
 
-    The model is saved to ``out`` in the ``nsrl.comm-teacher/1`` format; returns it and the
-    wall-clock seconds of the retraining.
+    The model is saved to ``out`` in the ``nsrl.comm-teacher/1`` format, with a checkpoint
+    every 10 % of the episodes and on Ctrl-C. An unfinished checkpoint there of the same
+    retraining (same communication policy, teacher, seed and episodes) is resumed, a finished
+    one is loaded; one of another retraining is refused. Returns the model and the wall-clock
+    seconds of the retraining (all sessions together).
     """
     if episodes < 1:
         raise UserInputError(f"retrain episodes must be at least 1, got {episodes}")
     method = communication.method
-    t = time.perf_counter()
+    batch_size = 4
+    updates = -(-episodes // batch_size)
+    record = {**{k: teacher_state[k] for k in ("task", "seed", "model", "teacher", "degree_bound") if k in teacher_state},
+              "baseline": f"{method}-retrained", "retrain_seed": seed, "episodes_total": episodes,
+              "mask_digest": mask_digest(communication.mask), **(provenance or {})}
+    start = None
+    if comm_checkpoint.has_checkpoint(out):
+        saved = comm_checkpoint.read_state(out)
+        different = [k for k in record if k != "teacher" and saved.get(k) != record[k]]
+        if different:
+            raise UserInputError(f"{out} holds another retraining (its {', '.join(different)} differ); "
+                                 "remove it or choose another output directory")
+        model, opt_state, saved = comm_checkpoint.load_training(out, retrain_optimizer())
+        if saved.get("complete"):
+            return model, float(saved.get("elapsed_seconds", 0.0))
+        start = RetrainStart(model, opt_state, int(saved["updates_done"]), float(saved.get("elapsed_seconds", 0.0)))
+
+    def save(model: CommTransformer, opt_state: Any, done: int, elapsed: float) -> None:
+        comm_checkpoint.save_checkpoint(out, model, opt_state, {
+            **record, "episodes_done": min(done * batch_size, episodes), "updates_done": done,
+            "complete": done >= updates, "elapsed_seconds": elapsed})
+
     bar = _bar(episodes, f"{env.name} retrain {method}", progress)
-    model, opt_state = retrain(env, teacher, communication.mask, episodes, seed=seed, callback=bar)
-    seconds = time.perf_counter() - t
-    comm_checkpoint.save_checkpoint(out, model, opt_state, {
-        **{k: teacher_state[k] for k in ("task", "seed", "model", "teacher", "degree_bound") if k in teacher_state},
-        "baseline": f"{method}-retrained", "episodes_done": episodes, "updates_done": -(-episodes // 4),
-        "complete": True, "elapsed_seconds": seconds, **(provenance or {})})
+    t = time.perf_counter()
+    model, _ = retrain(env, teacher, communication.mask, episodes, batch_size=batch_size, seed=seed, callback=bar,
+                       start=start, save=save, checkpoint_every=max(batch_size, episodes // 10))
+    seconds = time.perf_counter() - t + (start.elapsed_seconds if start else 0.0)
     return model, seconds
+
+
+def mask_digest(mask: Any) -> str:
+    """A digest of a communication policy's parameters (its pytree leaves), to recognise it."""
+    h = hashlib.sha256(str(jax.tree_util.tree_structure(mask)).encode())  # static fields included
+    for leaf in jax.tree_util.tree_leaves(mask):
+        h.update(np.asarray(leaf).tobytes() if hasattr(leaf, "shape") else repr(leaf).encode())
+    return h.hexdigest()[:16]
 
 
 def run_pipeline(teacher_dir: str | Path, out: str | Path, method: str = "prog",

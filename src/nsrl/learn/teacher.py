@@ -20,6 +20,12 @@ own coarse steps can collide at the base step, reference §2.9), each restart al
 with its "wiggles" removed: segments of a few base steps that alternate direction in place.
 No switching condition can reproduce a wiggle, and students fitted to wiggling teachers
 chatter; a wiggle left in a plan costs a small penalty in the selection.
+
+``TeacherConfig.method = "cem"`` replaces the gradient steps by a derivative-free
+cross-entropy search over the same plan parameters and objective (each restart's Gaussian
+is refitted to its best samples). It is for simulators whose gradient is too slow to
+compile or run, such as the MuJoCo swimmer; everything else (screening, warm starts, the
+selection) is the same.
 """
 
 from __future__ import annotations
@@ -33,7 +39,11 @@ import jax.numpy as jnp
 import optax
 
 from nsrl.envs.base import Env, Params
+from nsrl.errors import UserInputError
 from nsrl.learn.loopfree import Plan, base_step_cost, plan_actions, plan_cost, plan_step_sizes, segment_steps
+
+
+TEACHER_METHODS = ("adam", "cem")
 
 
 @dataclass(frozen=True)
@@ -54,6 +64,19 @@ class TeacherConfig:
     #: left in a plan costs ``wiggle_cost`` (in units of L) in the selection
     min_segment_steps: int = 5
     wiggle_cost: float = 0.01
+    #: "adam": gradient steps through the simulator; "cem": derivative-free cross-entropy
+    #: search (``iterations`` generations of ``cem_population`` samples per restart);
+    #: None: the environment's default (``LearnDefaults.teacher_method``)
+    method: str | None = None
+    cem_population: int = 8
+    cem_elites: int = 3
+    cem_sigma: float = 1.0  #: initial standard deviation of the raw actions and step logits
+
+    def __post_init__(self) -> None:
+        if self.method not in (None, *TEACHER_METHODS):
+            raise UserInputError(f"unknown teacher method {self.method!r}; known: {', '.join(TEACHER_METHODS)}")
+        if self.method == "cem" and not 1 <= self.cem_elites <= self.cem_population:
+            raise UserInputError(f"CEM needs 1 ≤ elites ≤ population, got {self.cem_elites} of {self.cem_population}")
 
 
 class References(NamedTuple):
@@ -153,31 +176,14 @@ def optimize_teachers(env: Env, params: Params, inits: jax.Array, warm: Plan, wa
         lambda w, f: jnp.where(warm_valid.reshape(warm_valid.shape + (1,) * (w.ndim - 2)), w, f), warm, fill)
     starts = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b], axis=1), warm, screened)
 
-    optimizer = optax.adam(config.learning_rate)
-
-    grad_fn = jax.value_and_grad(cost_fn, has_aux=True)
-
-    def optimize_one(plan0, p, x, r):
-        def body(carry, _):
-            plan, state, best_plan, best_obj = carry
-            (obj, _), g = grad_fn(plan, p, x, r)
-            g = jax.tree_util.tree_map(lambda a: jnp.where(jnp.isfinite(a), a, 0.0), g)
-            improved = jnp.isfinite(obj) & (obj < best_obj)
-            best_plan = jax.tree_util.tree_map(lambda b, c: jnp.where(improved, c, b), best_plan, plan)
-            best_obj = jnp.where(improved, obj, best_obj)
-            updates, state = optimizer.update(g, state, plan)
-            return (optax.apply_updates(plan, updates), state, best_plan, best_obj), None
-
-        carry0 = (plan0, optimizer.init(plan0), plan0, jnp.asarray(jnp.inf, inits.dtype))
-        (plan, _, best_plan, best_obj), _ = jax.lax.scan(body, carry0, None, length=config.iterations)
-        (final_obj, _), _ = grad_fn(plan, p, x, r)
-        better = jnp.isfinite(final_obj) & (final_obj < best_obj)
-        chosen = jax.tree_util.tree_map(lambda b, c: jnp.where(better, c, b), best_plan, plan)
-        return chosen, jnp.where(better, final_obj, best_obj)
-
+    optimize_one = (_cem_search(cost_fn, config, inits.dtype) if config.method == "cem"
+                    else _gradient_search(cost_fn, config, inits.dtype))
+    # fold_in leaves the screening and fill draws (and so the gradient path) unchanged
+    search_keys = jax.random.split(jax.random.fold_in(key, 7), k * config.restarts).reshape(
+        k, config.restarts, -1)
     plans, objs = jax.vmap(  # over K
-        lambda starts_k, p, x, r: jax.vmap(lambda s: optimize_one(s, p, x, r))(starts_k)
-    )(starts, params, inits, refs)
+        lambda starts_k, p, x, r, keys_k: jax.vmap(lambda s, kk: optimize_one(s, p, x, r, kk))(starts_k, keys_k)
+    )(starts, params, inits, refs, search_keys)
     # Infinite systems (cartpole, swimmer) keep the choice at the plans' own steps: on cartpole
     # the base-step choice left every teacher failing (train success 0.22 instead of 1.00).
     if config.select_at_base_step and not env.infinite:
@@ -209,3 +215,68 @@ def optimize_teachers(env: Env, params: Params, inits: jax.Array, warm: Plan, wa
     chosen = jax.tree_util.tree_map(lambda a: a[jnp.arange(k), best], plans)
     _, losses = jax.vmap(cost_fn)(chosen, params, inits, refs)
     return TeacherResult(chosen, objs[jnp.arange(k), best], losses)
+
+
+def _gradient_search(cost_fn, config: TeacherConfig, dtype):
+    """``optimize_one(plan0, params, init, refs, key) → (plan, objective)``: Adam on eq. 5.9,
+    keeping the best iterate."""
+    optimizer = optax.adam(config.learning_rate)
+    grad_fn = jax.value_and_grad(cost_fn, has_aux=True)
+
+    def optimize_one(plan0, p, x, r, key):
+        del key  # deterministic
+
+        def body(carry, _):
+            plan, state, best_plan, best_obj = carry
+            (obj, _), g = grad_fn(plan, p, x, r)
+            g = jax.tree_util.tree_map(lambda a: jnp.where(jnp.isfinite(a), a, 0.0), g)
+            improved = jnp.isfinite(obj) & (obj < best_obj)
+            best_plan = jax.tree_util.tree_map(lambda b, c: jnp.where(improved, c, b), best_plan, plan)
+            best_obj = jnp.where(improved, obj, best_obj)
+            updates, state = optimizer.update(g, state, plan)
+            return (optax.apply_updates(plan, updates), state, best_plan, best_obj), None
+
+        carry0 = (plan0, optimizer.init(plan0), plan0, jnp.asarray(jnp.inf, dtype))
+        (plan, _, best_plan, best_obj), _ = jax.lax.scan(body, carry0, None, length=config.iterations)
+        (final_obj, _), _ = grad_fn(plan, p, x, r)
+        better = jnp.isfinite(final_obj) & (final_obj < best_obj)
+        chosen = jax.tree_util.tree_map(lambda b, c: jnp.where(better, c, b), best_plan, plan)
+        return chosen, jnp.where(better, final_obj, best_obj)
+
+    return optimize_one
+
+
+def _cem_search(cost_fn, config: TeacherConfig, dtype):
+    """``optimize_one(plan0, params, init, refs, key) → (plan, objective)``: the cross-entropy
+    method on eq. 5.9 (forward rollouts only). A diagonal Gaussian starts at the plan with
+    standard deviation ``cem_sigma``; each generation samples ``cem_population`` plans (the
+    mean among them) and refits mean and deviation to the ``cem_elites`` best. The best plan
+    seen is returned."""
+    pop, elites = config.cem_population, config.cem_elites
+
+    def optimize_one(plan0, p, x, r, key0):
+        objective = jax.vmap(lambda pl: cost_fn(pl, p, x, r)[0])
+
+        def body(carry, key):
+            mean, std, best_plan, best_obj = carry
+            ku, kz = jax.random.split(key)
+            noise = Plan(jax.random.normal(ku, (pop,) + mean.u.shape, mean.u.dtype),
+                         jax.random.normal(kz, (pop,) + mean.z.shape, mean.z.dtype))
+            samples = jax.tree_util.tree_map(lambda m, s, n: m + s * n.at[0].set(0.0), mean, std, noise)
+            objs = objective(samples)
+            objs = jnp.where(jnp.isfinite(objs), objs, jnp.inf)
+            order = jnp.argsort(objs)
+            top = jax.tree_util.tree_map(lambda a: a[order[:elites]], samples)
+            improved = objs[order[0]] < best_obj
+            best_plan = jax.tree_util.tree_map(lambda b, a: jnp.where(improved, a[order[0]], b), best_plan, samples)
+            best_obj = jnp.where(improved, objs[order[0]], best_obj)
+            mean = jax.tree_util.tree_map(lambda a: jnp.mean(a, axis=0), top)
+            std = jax.tree_util.tree_map(lambda a, s: jnp.maximum(jnp.std(a, axis=0), 0.05 * s), top, std)
+            return (mean, std, best_plan, best_obj), None
+
+        std0 = jax.tree_util.tree_map(lambda a: jnp.full_like(a, config.cem_sigma), plan0)
+        carry0 = (plan0, std0, plan0, jnp.asarray(jnp.inf, dtype))
+        (_, _, best_plan, best_obj), _ = jax.lax.scan(body, carry0, jax.random.split(key0, config.iterations))
+        return best_plan, best_obj
+
+    return optimize_one
