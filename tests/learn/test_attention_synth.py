@@ -60,8 +60,8 @@ def test_metropolis_hastings_finds_the_optimum_of_a_toy_objective():
         return theta + 0.3 * jax.random.normal(key, theta.shape)
 
     theta = jnp.zeros((4, 2))
-    state = synth.run_chains(jax.random.PRNGKey(0), synth.init_chains(theta, evaluate(theta)), propose, evaluate,
-                             steps=300, beta=10.0, block=50)
+    state = synth.run_chains(jax.random.PRNGKey(0), synth.init_chains(theta, evaluate(theta)),
+                             synth.mh_block(propose, evaluate, beta=10.0), steps=300, block=50)
     best = state.best_theta[int(jnp.argmin(state.best_value))]
     np.testing.assert_allclose(best, [3.0, -2.0], atol=0.15)
     assert float(jnp.min(state.best_value)) < 1.02

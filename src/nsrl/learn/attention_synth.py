@@ -359,27 +359,33 @@ def mh_step(key: Array, state: ChainState, propose: Callable[[Array, Any], Any],
                       state.accepted + accept)
 
 
-@functools.partial(jax.jit, static_argnums=(2, 3, 4, 5))
-def _run_block(key: Array, state: ChainState, steps: int, propose: Callable[[Array, Any], Any],
-               evaluate: Callable[[Any], Array], beta: float) -> ChainState:
-    def body(carry: ChainState, k: Array) -> tuple[ChainState, None]:
-        return mh_step(k, carry, propose, evaluate, beta), None
-
-    return jax.lax.scan(body, state, jax.random.split(key, steps))[0]
+#: ``block(key, state, steps) → state``: ``steps`` MH steps of every chain, jitted
+BlockFn = Callable[[Array, ChainState, int], ChainState]
 
 
-def run_chains(key: Array, state: ChainState, propose: Callable[[Array, Any], Any],
-               evaluate: Callable[[Any], Array], steps: int, beta: float, block: int = 10,
+def mh_block(propose: Callable[[Array, Any], Any], evaluate: Callable[[Any], Array], beta: float) -> BlockFn:
+    """A jitted block of MH steps for one search. Each search makes its own, so that its
+    compiled code and the dataset arrays its closures hold are freed with it (a module-level
+    cache keyed on the closures kept every cross-validation point alive)."""
+
+    @functools.partial(jax.jit, static_argnums=2)
+    def block(key: Array, state: ChainState, steps: int) -> ChainState:
+        def body(carry: ChainState, k: Array) -> tuple[ChainState, None]:
+            return mh_step(k, carry, propose, evaluate, beta), None
+
+        return jax.lax.scan(body, state, jax.random.split(key, steps))[0]
+
+    return block
+
+
+def run_chains(key: Array, state: ChainState, block_fn: BlockFn, steps: int, block: int = 10,
                on_block: Callable[[int, ChainState], None] | None = None) -> ChainState:
-    """``steps`` MH steps of every chain, jitted ``block`` at a time (``on_block`` after each).
-
-    The compiled block is cached on ``(propose, evaluate)``: pass the same function objects
-    to reuse it.
-    """
+    """``steps`` MH steps of every chain with ``block_fn`` (:func:`mh_block`), ``block`` per
+    call (``on_block`` after each); reuse one ``block_fn`` to reuse its compilation."""
     done = 0
     while done < steps:
         n = min(block, steps - done)
-        state = _run_block(jax.random.fold_in(key, done), state, n, propose, evaluate, beta)
+        state = block_fn(jax.random.fold_in(key, done), state, n)
         done += n
         if on_block is not None:
             on_block(n, state)
@@ -480,15 +486,16 @@ def synthesize_round(env: MultiAgentEnv, model: CommTransformer, data: SynthData
         bar.update(n * chains)
         bar.set_postfix(best=f"{best:.3f}")
 
-    state = run_chains(k_run, state, propose, theta_value, restart_steps, config.beta, on_block=on_block)
+    block_fn = mh_block(propose, theta_value, config.beta)
+    state = run_chains(k_run, state, block_fn, restart_steps, on_block=on_block)
     accepted = int(jnp.sum(state.accepted))
     if final_steps:
         # every chain continues from the best program found so far
         best = int(jnp.argmin(state.best_value))
         best_theta = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x[best], x.shape), state.best_theta)
         best_value = jnp.broadcast_to(state.best_value[best], state.best_value.shape)
-        state = run_chains(k_final, init_chains(best_theta, best_value), propose, theta_value, final_steps,
-                           config.beta, on_block=on_block)
+        state = run_chains(k_final, init_chains(best_theta, best_value), block_fn, final_steps,
+                           on_block=on_block)
         accepted += int(jnp.sum(state.accepted))
     bar.close()
     best = int(jnp.argmin(state.best_value))
