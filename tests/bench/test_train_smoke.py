@@ -45,6 +45,7 @@ def test_tiny_train_run_writes_a_policy_for_the_benchmark(name, tmp_path, capsys
     config = machine.provenance["config"]
     assert config["segments"] == env.learn_defaults.num_segments
     assert config["steps_per_segment"] == env.learn_defaults.steps_per_segment
+    assert config["teacher"]["method"] == env.learn_defaults.teacher_method
     report = json.loads((tmp_path / "eval.json").read_text())
     assert report["iterations"] == 1
     for split in ("train", "test"):
@@ -57,3 +58,10 @@ def test_budget_flags_are_validated(tmp_path, capsys):
     assert "must exceed rho + 1" in capsys.readouterr().err
     assert main(["train", "pendulum", "--out", str(tmp_path), "--teacher-steps", "0"]) == 2
     assert "--teacher-steps must be positive" in capsys.readouterr().err
+
+
+def test_the_derivative_free_teacher_runs_from_the_command_line(tmp_path):
+    assert main(["train", "pendulum", "--seed", "0", "--out", str(tmp_path), *TINY, "--teacher-method", "cem"]) == 0
+    machine = StateMachine.load(tmp_path / "policy.json")
+    assert machine.provenance["config"]["teacher"]["method"] == "cem"
+    assert json.loads((tmp_path / "eval.json").read_text())["iterations"] == 1
