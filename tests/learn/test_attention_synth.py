@@ -156,3 +156,32 @@ def test_cli_rejects_bad_input(tmp_path, capsys):
     assert "no state.json" in capsys.readouterr().err
     assert main(["synth-comm", str(tmp_path), "--out", str(tmp_path / "o"), "--steps", "0"]) == 2
     assert "steps must be at least 1" in capsys.readouterr().err
+
+
+def test_an_interrupted_synth_comm_retraining_resumes(teacher, tmp_path, monkeypatch):
+    from nsrl.learn import attention_pipeline
+    from nsrl.learn.comm_checkpoint import read_state
+
+    save_checkpoint(tmp_path / "teacher", teacher, None, {
+        "task": "random-cross", "baseline": "tf-full", "seed": 1, "degree_bound": 5,
+        "model": teacher.config.to_dict(), "teacher": {}, "episodes_done": 8, "updates_done": 2})
+    config = synth.SynthConfig(steps=40, rollouts=2, states_per_rollout=3, rules=2, restarts=2, chunk=6)
+    seen = []
+    real_bar = attention_pipeline._bar
+
+    def bar(total, desc, enabled):
+        def update(p):
+            seen.append(p.episodes_done)
+            if len(seen) == 1 and "retrain" in desc:
+                raise KeyboardInterrupt  # after the first update of 4 episodes, checkpointed
+
+        return update if "retrain" in desc else real_bar(total, desc, enabled)
+
+    monkeypatch.setattr(attention_pipeline, "_bar", bar)
+    run = dict(config=config, retrain_episodes=8, eval_episodes=1, progress=False, log=lambda s: None, env=ENV)
+    with pytest.raises(KeyboardInterrupt):
+        run_pipeline(tmp_path / "teacher", tmp_path / "out", "prog", **run)
+    assert read_state(tmp_path / "out" / "retrained")["episodes_done"] == 4
+    run_pipeline(tmp_path / "teacher", tmp_path / "out", "prog", **run)
+    assert seen == [4, 8]  # the second run synthesised the same program and did only the second update
+    assert read_state(tmp_path / "out" / "retrained")["complete"]
