@@ -16,6 +16,7 @@ import pytest
 from nsrl.bench.control import BENCHMARKS
 from nsrl.cli import main
 from nsrl.envs import make
+from nsrl.learn.adaptive import AdaptiveConfig
 from nsrl.programs.statemachine import StateMachine
 
 TINY = ["--max-iterations", "1", "--teachers", "2", "--teacher-restarts", "4", "--teacher-steps", "2",
@@ -45,7 +46,7 @@ def test_tiny_train_run_writes_a_policy_for_the_benchmark(name, tmp_path, capsys
     config = machine.provenance["config"]
     assert config["segments"] == env.learn_defaults.num_segments
     assert config["steps_per_segment"] == env.learn_defaults.steps_per_segment
-    assert config["teacher"]["method"] == env.learn_defaults.teacher_method
+    assert config["teacher"]["method"] == AdaptiveConfig.for_env(env).teacher.method
     report = json.loads((tmp_path / "eval.json").read_text())
     assert report["iterations"] == 1
     for split in ("train", "test"):

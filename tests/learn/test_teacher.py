@@ -103,3 +103,6 @@ def test_teacher_method_is_checked_and_taken_from_the_benchmark():
     assert swimmer.resolved(make("swimmer")).teacher.method == "cem"
     car = AdaptiveConfig.for_env(make("car"))
     assert car == AdaptiveConfig() and car.resolved(make("car")).teacher.method == "adam"
+    with pytest.raises(ValueError, match="unknown budget setting"):
+        AdaptiveConfig.for_env(type("Odd", (), {"name": "odd", "learn_defaults": type(
+            "D", (), {"budget": (("teacher.speed", 1),)})()})())

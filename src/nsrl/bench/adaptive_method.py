@@ -37,7 +37,8 @@ from nsrl.learn.adaptive import AdaptiveConfig, AdaptiveTeaching
 from nsrl.learn.teacher import TeacherConfig
 from nsrl.programs.statemachine import StateMachine
 
-#: Learning budgets by name; ``"default"`` is each benchmark's ``AdaptiveConfig.for_env``.
+#: Learning budgets by name; ``"default"`` is replaced by each benchmark's
+#: ``AdaptiveConfig.for_env`` (the entry keeps the name known).
 BUDGETS: dict[str, AdaptiveConfig] = {
     "default": AdaptiveConfig(),
     "smoke": AdaptiveConfig(num_teachers=2, max_iterations=1, reference_samples=4, rho=2,
@@ -48,9 +49,9 @@ BUDGETS: dict[str, AdaptiveConfig] = {
 EVAL_SEED = 1
 
 
-def budget_config(budget: str, env: Env | None = None) -> AdaptiveConfig:
+def budget_config(budget: str, env: Env) -> AdaptiveConfig:
     """The :class:`AdaptiveConfig` of a named budget (``"default"``: ``env``'s own)."""
-    if budget == "default" and env is not None:
+    if budget == "default":
         return AdaptiveConfig.for_env(env)
     try:
         return BUDGETS[budget]

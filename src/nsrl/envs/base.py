@@ -62,11 +62,9 @@ class LearnDefaults:
     guard_depth: int
     time_weight: float = 0.0
     affine_modes: bool = False
-    #: how the teacher optimizes its plans: "adam" (gradient through the simulator) or
-    #: "cem" (derivative-free, for simulators whose gradient is too slow)
-    teacher_method: str = "adam"
-    #: ``nsrl train`` budget settings of this benchmark that differ from the library's:
-    #: (field of ``AdaptiveConfig``, value) pairs, ``"teacher.<field>"`` for the teacher's
+    #: ``nsrl train`` settings of this benchmark that differ from the library's: (field of
+    #: ``AdaptiveConfig``, value) pairs, ``"teacher.<field>"`` for the teacher's (e.g. its
+    #: ``method``); applied by ``AdaptiveConfig.for_env``
     budget: tuple[tuple[str, Any], ...] = ()
 
 

@@ -235,10 +235,9 @@ class Swimmer(Env):
     # (20 episodes of 1250 MJX steps each), and had not finished after 10 min.
     learn_defaults = LearnDefaults(
         num_modes=4, num_segments=20, steps_per_segment=20, guard_depth=2, time_weight=0.0,
-        teacher_method="cem",
         budget=(("num_teachers", 4), ("rho", 4), ("reference_samples", 20), ("validation_rollouts", 20),
-                ("max_iterations", 8), ("prune_edges", False), ("teacher.restarts", 6),
-                ("teacher.iterations", 10)),
+                ("max_iterations", 8), ("prune_edges", False), ("teacher.method", "cem"),
+                ("teacher.restarts", 6), ("teacher.iterations", 10)),
     )
 
     def sample_params(self, key: Array, split: SplitSpec = "train") -> Params:

@@ -111,8 +111,6 @@ class AdaptiveConfig:
             time_weight=d.time_weight if self.time_weight is None else self.time_weight,
         )
         student = replace(cfg.student, num_modes=cfg.num_modes, guard_atoms=cfg.guard_atoms)
-        if cfg.teacher.method is None:
-            cfg = replace(cfg, teacher=replace(cfg.teacher, method=d.teacher_method))
         if cfg.num_teachers < 1 or cfg.segments < 1 or cfg.steps_per_segment < 1 or cfg.max_iterations < 1:
             raise UserInputError("teachers, segments, steps per segment and iterations must be positive")
         return replace(cfg, student=student)

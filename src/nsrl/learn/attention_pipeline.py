@@ -37,7 +37,8 @@ from nsrl.envs.multiagent import make
 from nsrl.errors import UserInputError
 from nsrl.learn import comm_checkpoint
 from nsrl.learn.attention_dt import fit_tree_mask
-from nsrl.learn.attention_retrain import RETRAIN_EPISODES, RetrainStart, retrain, retrain_optimizer
+from nsrl.learn.attention_retrain import (RETRAIN_BATCH_SIZE, RETRAIN_EPISODES, RetrainStart, retrain,
+                                          retrain_optimizer)
 from nsrl.learn.attention_synth import (
     LAMBDA_GRID,
     RULES_GRID,
@@ -230,7 +231,7 @@ def retrain_communication(env: Any, teacher: CommTransformer, communication: Com
     if episodes < 1:
         raise UserInputError(f"retrain episodes must be at least 1, got {episodes}")
     method = communication.method
-    batch_size = 4
+    batch_size = RETRAIN_BATCH_SIZE
     updates = -(-episodes // batch_size)
     record = {**{k: teacher_state[k] for k in ("task", "seed", "model", "teacher", "degree_bound") if k in teacher_state},
               "baseline": f"{method}-retrained", "retrain_seed": seed, "episodes_total": episodes,

@@ -34,6 +34,7 @@ from nsrl.models.transformer import CommTransformer
 Array = jax.Array
 RETRAIN_EPISODES = 1000
 RETRAIN_LEARNING_RATE = 1e-3
+RETRAIN_BATCH_SIZE = 4  #: episodes per update, as the teacher's
 
 
 def retrain_optimizer(learning_rate: float = RETRAIN_LEARNING_RATE) -> optax.GradientTransformation:
@@ -55,7 +56,7 @@ SaveFn = Callable[[CommTransformer, optax.OptState, int, float], None]
 
 
 def retrain(env: MultiAgentEnv, model: CommTransformer, mask: MaskFn, episodes: int = RETRAIN_EPISODES,
-            batch_size: int = 4, learning_rate: float = RETRAIN_LEARNING_RATE, seed: int = 0,
+            batch_size: int = RETRAIN_BATCH_SIZE, learning_rate: float = RETRAIN_LEARNING_RATE, seed: int = 0,
             callback: Callable[[Progress], None] | None = None, start: RetrainStart | None = None,
             save: SaveFn | None = None, checkpoint_every: int = 100) -> tuple[CommTransformer, optax.OptState]:
     """Fine-tune all parameters of ``model`` with ``mask`` restricting its attention.

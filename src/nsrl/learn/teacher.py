@@ -65,15 +65,14 @@ class TeacherConfig:
     min_segment_steps: int = 5
     wiggle_cost: float = 0.01
     #: "adam": gradient steps through the simulator; "cem": derivative-free cross-entropy
-    #: search (``iterations`` generations of ``cem_population`` samples per restart);
-    #: None: the environment's default (``LearnDefaults.teacher_method``)
-    method: str | None = None
+    #: search (``iterations`` generations of ``cem_population`` samples per restart)
+    method: str = "adam"
     cem_population: int = 8
     cem_elites: int = 3
     cem_sigma: float = 1.0  #: initial standard deviation of the raw actions and step logits
 
     def __post_init__(self) -> None:
-        if self.method not in (None, *TEACHER_METHODS):
+        if self.method not in TEACHER_METHODS:
             raise UserInputError(f"unknown teacher method {self.method!r}; known: {', '.join(TEACHER_METHODS)}")
         if self.method == "cem" and not 1 <= self.cem_elites <= self.cem_population:
             raise UserInputError(f"CEM needs 1 ≤ elites ≤ population, got {self.cem_elites} of {self.cem_population}")
