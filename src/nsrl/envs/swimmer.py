@@ -230,7 +230,8 @@ class Swimmer(Env):
     caps = EvalCaps(max_switches=1000, steps_per_mode=40, max_steps=round(DURATION / (PHYSICS_STEP * FRAME_SKIP)))
     # The gradient through 400 RK4 control steps of MJX took 3 min 51 s to compile and a tiny
     # 2-teacher budget did not finish one iteration in 15 min on the 2-core machine, so the
-    # teacher is derivative-free (CEM) here, with a budget sized to a forward step of ≈ 0.2 ms.
+    # teacher is derivative-free (CEM) here, with a budget sized to a forward step of ≈ 0.17 ms
+    # (benchmarks/swimmer_step_speed.py).
     # Edge pruning is off: it validates every candidate removal of up to 12 edges per round
     # (20 episodes of 1250 MJX steps each), and had not finished after 10 min.
     learn_defaults = LearnDefaults(
