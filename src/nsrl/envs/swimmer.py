@@ -229,7 +229,7 @@ class Swimmer(Env):
     # 1000 mode switches, 20 steps · test_dt_scale 2 per mode; 50 s at 0.04 s per step.
     caps = EvalCaps(max_switches=1000, steps_per_mode=40, max_steps=round(DURATION / (PHYSICS_STEP * FRAME_SKIP)))
     # The gradient through 400 RK4 control steps of MJX took 3 min 51 s to compile and a tiny
-    # 2-teacher budget did not finish one iteration in 15 min on the 2-core machine, so the
+    # 2-teacher budget had not finished one iteration after 11 min on one core, so the
     # teacher is derivative-free (CEM) here, with a budget sized to a forward step of ≈ 0.17 ms
     # (benchmarks/swimmer_step_speed.py).
     # Edge pruning is off: it validates every candidate removal of up to 12 edges per round
