@@ -54,6 +54,9 @@ def _closed_loop_step(env: Env, machine: MachineArrays, params: Params, caps: Ev
     machine = _without_end_in_infinite(env, machine, params)
     features = env.features(carry.state, params)
     policy, action = policy_step(machine, carry.policy, features, caps.steps_per_mode, caps.max_switches)
+    # A finished rollout keeps its policy state: in a batch it is stepped until the slowest
+    # rollout ends, and its frozen state must not count forced switches or entries into end.
+    policy = jax.tree_util.tree_map(lambda new, old: jnp.where(carry.done, old, new), policy, carry.policy)
     acting = ~carry.done & ~policy.stopped
     next_state = env.step(carry.state, action, params)
     state = jnp.where(acting, next_state, carry.state)
