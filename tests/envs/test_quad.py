@@ -140,3 +140,49 @@ def test_executor_ignores_end_transitions_only_in_infinite_episodes(env):
 def test_segment_count_is_validated(env):
     with pytest.raises(EnvError, match="segments"):
         env.sample_params(jax.random.PRNGKey(0), {"segments": 500})
+
+
+def _all_segment_safety(env, state, params):
+    """Safety over every padded segment: the formula before sensing was windowed."""
+    from nsrl.envs.quad import tunnel_geometry
+    x, y = state[0], state[1]
+    starts, ends, real = tunnel_geometry(params["segments"])
+    inside_x = jnp.minimum(x - starts, ends - x)
+    below = jax.nn.relu(jnp.minimum(inside_x, params["floor"] - y))
+    above = jax.nn.relu(jnp.minimum(inside_x, y - params["ceiling"]))
+    world = jax.nn.relu(-y) + jax.nn.relu(y - 12.0)
+    return jnp.sum(jnp.where(real, below + above, 0.0)) + 3.0 * world
+
+
+def _all_segment_objective(env, state, params):
+    from nsrl.envs.quad import tunnel_geometry
+    x, y = state[0], state[1]
+    starts, ends, real = tunnel_geometry(params["segments"])
+    near = real & (starts <= x + env.centre_window) & (x <= ends)
+    lo = jnp.maximum(0.0, jnp.max(jnp.where(near, params["floor"], -jnp.inf)))
+    hi = jnp.minimum(12.0, jnp.min(jnp.where(near, params["ceiling"], jnp.inf)))
+    return 0.01 * jnp.abs(y - 0.5 * (lo + hi))
+
+
+@pytest.mark.parametrize("name", ["quad", "quad_po"])
+def test_windowed_tunnel_terms_equal_the_all_segment_scan_with_gradients(name):
+    # Segment boundaries, the noisy start below x = 3, and the region past the tunnel's end.
+    env = make(name)
+    params, _ = episodes(env, "test", jax.random.PRNGKey(3), n=1)
+    one = {k: v[0] for k, v in params.items()}
+    n_seg = int(one["segments"])
+    rng = np.random.default_rng(1)
+    xs = np.concatenate([np.arange(2.9, 3.0 + n_seg + 12.0, 0.5), rng.uniform(2.9, 3.0 + n_seg + 12.0, 200),
+                         3.0 + np.arange(n_seg + 2) - 0.6, 3.0 + np.arange(n_seg + 2) - 1e-4])
+    ys = rng.uniform(-0.5, 12.5, xs.size)
+    states = jnp.stack([jnp.asarray(xs), jnp.asarray(ys), jnp.full(xs.size, 2.0), jnp.zeros(xs.size),
+                        jnp.zeros(xs.size)], axis=1).astype(jnp.float32)
+    for windowed, full in ((env.safety_error, _all_segment_safety), (env.objective, _all_segment_objective)):
+        def ref(s, p, full=full):
+            return full(env, s, p)
+        got, want = (np.asarray(jax.jit(jax.vmap(f, in_axes=(0, None)))(states, one)) for f in (windowed, ref))
+        np.testing.assert_array_equal(got, want)
+        g_got, g_want = (np.asarray(jax.jit(jax.vmap(jax.grad(f), in_axes=(0, None)))(states, one))
+                         for f in (windowed, ref))
+        np.testing.assert_array_equal(g_got, g_want)
+    assert (np.asarray(jax.vmap(env.safety_error, in_axes=(0, None))(states, one)) > 0).any()

@@ -29,6 +29,7 @@ always 0.
 from __future__ import annotations
 
 import abc
+import math
 from collections.abc import Mapping
 
 import jax
@@ -68,6 +69,25 @@ def tunnel_geometry(count: Array) -> tuple[Array, Array, Array]:
     index = jnp.arange(MAX_SEGMENTS)
     starts = X_OFFSET + SEGMENT_LENGTH * index
     return starts, starts + SEGMENT_LENGTH, index < count
+
+
+def local_segments(x: Array, params: Params, reach: float) -> tuple[Array, Array, Array, Array, Array]:
+    """The segments that can overlap [x − 1, x + reach]: starts, ends, real mask, floor, ceiling.
+
+    Every sensing and safety term below only involves segments overlapping a window ahead
+    of x, so gathering these few (instead of all :data:`MAX_SEGMENTS`) gives the same values
+    and gradients at a fraction of the cost per step. The window starts one segment before
+    the one holding x and ends one after the last one the reach can touch, which also covers
+    rounding in ``floor(x − X_OFFSET)``.
+    """
+    count = int(math.floor(reach / SEGMENT_LENGTH)) + 4
+    first = jnp.floor((x - X_OFFSET) / SEGMENT_LENGTH).astype(jnp.int32) - 1
+    first = jnp.clip(first, 0, MAX_SEGMENTS - count)
+    index = first + jnp.arange(count)
+    starts = X_OFFSET + SEGMENT_LENGTH * index.astype(x.dtype)
+    floor = jax.lax.dynamic_slice(params["floor"], (first,), (count,))
+    ceiling = jax.lax.dynamic_slice(params["ceiling"], (first,), (count,))
+    return starts, starts + SEGMENT_LENGTH, index < params["segments"], floor, ceiling
 
 
 def zigzag(turn_low: Array, turn_high: Array, redraw_low: Array, redraw_high: Array) -> tuple[Array, Array]:
@@ -149,32 +169,33 @@ class TunnelQuad(Env):
         """Highest floor and lowest ceiling over segments overlapping [x, x + window],
         within the world limits [0, 12]."""
         x = state[X]
-        starts, ends, real = tunnel_geometry(params["segments"])
+        starts, ends, real, floor, ceiling = local_segments(x, params, window)
         near = real & (starts <= x + window) & (x <= ends)
-        y_floor = jnp.maximum(WORLD_BOTTOM, jnp.max(jnp.where(near, params["floor"], -jnp.inf)))
-        y_ceiling = jnp.minimum(WORLD_TOP, jnp.min(jnp.where(near, params["ceiling"], jnp.inf)))
+        y_floor = jnp.maximum(WORLD_BOTTOM, jnp.max(jnp.where(near, floor, -jnp.inf)))
+        y_ceiling = jnp.minimum(WORLD_TOP, jnp.min(jnp.where(near, ceiling, jnp.inf)))
         return y_floor, y_ceiling
 
     def distances_ahead(self, state: Array, params: Params) -> tuple[Array, Array]:
         """x-distance to the first segment (within 10 ahead) whose ceiling is below y, and
         to the first whose floor is above y; 10 when there is none."""
         x, y = state[X], state[Y]
-        starts, ends, real = tunnel_geometry(params["segments"])
+        starts, ends, real, floor, ceiling = local_segments(x, params, LOOKAHEAD)
         ahead = real & (x <= ends) & (starts <= x + LOOKAHEAD)
         gap = jax.nn.relu(starts - x)  # non-decreasing along the tunnel: the min is the first
-        to_ceiling = jnp.min(jnp.where(ahead & (params["ceiling"] < y), gap, LOOKAHEAD))
-        to_floor = jnp.min(jnp.where(ahead & (params["floor"] > y), gap, LOOKAHEAD))
+        to_ceiling = jnp.min(jnp.where(ahead & (ceiling < y), gap, LOOKAHEAD))
+        to_floor = jnp.min(jnp.where(ahead & (floor > y), gap, LOOKAHEAD))
         return to_ceiling, to_floor
 
     # -- specification -------------------------------------------------------------------
     def safety_error(self, state: Array, params: Params) -> Array:
         x, y = state[X], state[Y]
-        starts, ends, real = tunnel_geometry(params["segments"])
+        starts, ends, real, floor, ceiling = local_segments(x, params, 0.0)
         # Penetration of the centre point into a segment's floor or ceiling box is the
-        # smallest distance to leave the box (negative outside: relu gives 0).
+        # smallest distance to leave the box (negative outside: relu gives 0); only the
+        # segment holding x can be penetrated.
         inside_x = jnp.minimum(x - starts, ends - x)
-        below_floor = jax.nn.relu(jnp.minimum(inside_x, params["floor"] - y))
-        above_ceiling = jax.nn.relu(jnp.minimum(inside_x, y - params["ceiling"]))
+        below_floor = jax.nn.relu(jnp.minimum(inside_x, floor - y))
+        above_ceiling = jax.nn.relu(jnp.minimum(inside_x, y - ceiling))
         tunnel = jnp.sum(jnp.where(real, below_floor + above_ceiling, 0.0))
         world = jax.nn.relu(WORLD_BOTTOM - y) + jax.nn.relu(y - WORLD_TOP)
         return tunnel + WORLD_LIMIT_WEIGHT * world
