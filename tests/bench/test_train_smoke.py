@@ -24,13 +24,14 @@ TINY = ["--max-iterations", "1", "--teachers", "2", "--teacher-restarts", "4", "
         "--no-plots", "--quiet"]
 
 
-# Each run is dominated by compiling the teacher for that benchmark (3.5–15 min each when
-# measured on the heavily shared 2-core machine; longer for the swimmer's MJX gradients), so
-# only the pendulum runs by default and the others are opt-in (NSRL_SLOW_TESTS=1) to keep
-# the suite within its time budget.
+# Each run is dominated by compiling the teacher for that benchmark. Measured one at a time on
+# the idle 2-core machine (2026-12-17): 12–21 s for each of the seven non-MJX benchmarks, so
+# they all run by default; the swimmer's MJX run takes 215 s (teacher compilation 174 s), so it
+# is opt-in (NSRL_SLOW_TESTS=1) to keep the suite within its time budget. The swimmer's
+# environment, MJX gradients and Gymnasium adapter are tested in tests/envs.
 SLOW = pytest.mark.skipif(not os.environ.get("NSRL_SLOW_TESTS"),
-                          reason="compiles a full teacher per benchmark (minutes); set NSRL_SLOW_TESTS=1")
-DEFAULT = ("pendulum",)
+                          reason="compiles the swimmer's MJX teacher (about 4 min); set NSRL_SLOW_TESTS=1")
+DEFAULT = tuple(name for name in BENCHMARKS if name != "swimmer")
 CASES = [name if name in DEFAULT else pytest.param(name, marks=SLOW) for name in BENCHMARKS]
 
 
