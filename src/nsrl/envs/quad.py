@@ -232,8 +232,12 @@ class Quad(TunnelQuad):
     # 50 mode switches, 100 steps · test_dt_scale 2 per mode; 5000 steps is the authors'
     # episode cap (the 41.5 s test survival takes 830).
     caps = EvalCaps(max_switches=50, steps_per_mode=200, max_steps=5000)
+    # Guard depth 2, not the authors' 1 (reference §3.9): with depth-1 guards no student of
+    # seeds 0–2 fitted its own training split beyond 0.92 over 40 iterations each, while
+    # depth 2 ("a sensor or a clearance", e.g. dx_ceiling ≤ 4.6 ∨ 5dy_floor ≥ 14.2) reached
+    # 0.98–1.00 on every seed (BENCHMARKS.md, issue-4 section).
     learn_defaults = LearnDefaults(
-        num_modes=2, num_segments=8, steps_per_segment=60, guard_depth=1, time_weight=0.001
+        num_modes=2, num_segments=8, steps_per_segment=60, guard_depth=2, time_weight=0.001
     )
 
     def tunnel(self, key: Array) -> tuple[Array, Array]:
