@@ -142,9 +142,15 @@ def test_segment_count_is_validated(env):
         env.sample_params(jax.random.PRNGKey(0), {"segments": 500})
 
 
+def tunnel_geometry(count):
+    """Start and end x of every padded segment, and the mask of the real ones."""
+    index = jnp.arange(MAX_SEGMENTS)
+    starts = 3.0 + index
+    return starts, starts + 1.0, index < count
+
+
 def _all_segment_safety(env, state, params):
     """Safety over every padded segment: the formula before sensing was windowed."""
-    from nsrl.envs.quad import tunnel_geometry
     x, y = state[0], state[1]
     starts, ends, real = tunnel_geometry(params["segments"])
     inside_x = jnp.minimum(x - starts, ends - x)
@@ -155,7 +161,7 @@ def _all_segment_safety(env, state, params):
 
 
 def _all_segment_objective(env, state, params):
-    from nsrl.envs.quad import tunnel_geometry
+    """The objective's tunnel centre over every padded segment."""
     x, y = state[0], state[1]
     starts, ends, real = tunnel_geometry(params["segments"])
     near = real & (starts <= x + env.centre_window) & (x <= ends)

@@ -64,13 +64,6 @@ MAX_SEGMENTS = 160
 X, Y, VX, VY, TIME = range(5)
 
 
-def tunnel_geometry(count: Array) -> tuple[Array, Array, Array]:
-    """Segment start and end x, and the mask of real (not padding) segments."""
-    index = jnp.arange(MAX_SEGMENTS)
-    starts = X_OFFSET + SEGMENT_LENGTH * index
-    return starts, starts + SEGMENT_LENGTH, index < count
-
-
 def local_segments(x: Array, params: Params, reach: float) -> tuple[Array, Array, Array, Array, Array]:
     """The segments that can overlap [x − 1, x + reach]: starts, ends, real mask, floor, ceiling.
 
