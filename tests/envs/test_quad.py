@@ -3,6 +3,8 @@ transcriptions of the reference rules, and the finite-train / infinite-test conv
 
 from __future__ import annotations
 
+from functools import partial
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -170,6 +172,16 @@ def _all_segment_objective(env, state, params):
     return 0.01 * jnp.abs(y - 0.5 * (lo + hi))
 
 
+def _all_segment_distances(env, state, params):
+    """The distance sensors over every padded segment."""
+    x, y = state[0], state[1]
+    starts, ends, real = tunnel_geometry(params["segments"])
+    ahead = real & (x <= ends) & (starts <= x + 10.0)
+    gap = jax.nn.relu(starts - x)
+    return jnp.stack([jnp.min(jnp.where(ahead & (params["ceiling"] < y), gap, 10.0)),
+                      jnp.min(jnp.where(ahead & (params["floor"] > y), gap, 10.0))])
+
+
 @pytest.mark.parametrize("name", ["quad", "quad_po"])
 def test_windowed_tunnel_terms_equal_the_all_segment_scan_with_gradients(name):
     # Segment boundaries, the noisy start below x = 3, and the region past the tunnel's end.
@@ -183,12 +195,18 @@ def test_windowed_tunnel_terms_equal_the_all_segment_scan_with_gradients(name):
     ys = rng.uniform(-0.5, 12.5, xs.size)
     states = jnp.stack([jnp.asarray(xs), jnp.asarray(ys), jnp.full(xs.size, 2.0), jnp.zeros(xs.size),
                         jnp.zeros(xs.size)], axis=1).astype(jnp.float32)
-    for windowed, full in ((env.safety_error, _all_segment_safety), (env.objective, _all_segment_objective)):
-        def ref(s, p, full=full):
-            return full(env, s, p)
-        got, want = (np.asarray(jax.jit(jax.vmap(f, in_axes=(0, None)))(states, one)) for f in (windowed, ref))
+    pairs = [(env.safety_error, _all_segment_safety), (env.objective, _all_segment_objective)]
+    for windowed, full in pairs:
+        reference = partial(full, env)
+        got, want = (np.asarray(jax.jit(jax.vmap(f, in_axes=(0, None)))(states, one)) for f in (windowed, reference))
         np.testing.assert_array_equal(got, want)
         g_got, g_want = (np.asarray(jax.jit(jax.vmap(jax.grad(f), in_axes=(0, None)))(states, one))
-                         for f in (windowed, ref))
+                         for f in (windowed, reference))
         np.testing.assert_array_equal(g_got, g_want)
+    # The sensors (piecewise constant in the state, so no gradient to compare), near the end too.
+    sensors = np.asarray(jax.jit(jax.vmap(lambda s, p: jnp.stack(env.distances_ahead(s, p)), in_axes=(0, None)))(
+        states, one))
+    np.testing.assert_array_equal(sensors, np.asarray(jax.jit(jax.vmap(partial(_all_segment_distances, env),
+                                                                       in_axes=(0, None)))(states, one)))
+    assert (sensors < 10.0).any() and (sensors == 10.0).any()
     assert (np.asarray(jax.vmap(env.safety_error, in_axes=(0, None))(states, one)) > 0).any()
