@@ -7,8 +7,8 @@ on the train and test splits with the executor of ``nsrl eval`` (reference §2.8
 environment's test-time caps, goal-reached termination, success = summed safety ≤ 0.05
 and final goal error < 0.1). A run directory that already holds a ``policy.json`` learned
 with the same budget is reused: nothing is retrained, only re-evaluated. An interrupted
-run (a checkpoint but no policy yet) is resumed; its ``learn_seconds`` then count only the
-resumed part.
+run (a checkpoint but no policy yet) is resumed; its ``learn_seconds`` then add the wall
+time of the iterations the interrupted process finished (``learn_seconds_before_resume``).
 
 Budgets: ``"default"`` is the full configuration of ``nsrl train``; ``"smoke"`` is a
 deliberately tiny one (two teachers, one iteration, a few Adam steps) that only checks the
@@ -87,8 +87,9 @@ def learn(env: Env, seed: int, run_dir: Path, cfg: AdaptiveConfig, budget: str) 
     except UserInputError:  # a checkpoint of another configuration: start afresh
         resumed = False
         result = learner.fit(env, seed, checkpoint_dir=run_dir)
-    seconds = time.perf_counter() - started
-    # CPU time of this process (all threads): on a shared machine wall time overstates the cost.
+    seconds = result.seconds_before_resume + time.perf_counter() - started
+    # CPU time of this process (all threads; not the interrupted one of a resumed run): on a
+    # shared machine wall time overstates the cost.
     cpu_seconds = time.process_time() - cpu_started
     provenance = {
         "produced_by": f"nsrl bench control --envs {env.name} --seeds {seed} --methods adaptive"
@@ -106,6 +107,7 @@ def learn(env: Env, seed: int, run_dir: Path, cfg: AdaptiveConfig, budget: str) 
     machine.save(run_dir / "policy.json")
     record = {"env": env.name, "seed": seed, "budget": budget, "learn_seconds": seconds,
               "learn_cpu_seconds": cpu_seconds, "resumed": resumed,
+              "learn_seconds_before_resume": result.seconds_before_resume,
               "iterations": len(result.history), "best_iteration": result.best_iteration,
               "seconds": result.seconds, "history": [asdict(r) for r in result.history]}
     (run_dir / "learn.json").write_text(json.dumps(record, indent=2) + "\n")

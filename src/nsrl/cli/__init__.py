@@ -3,7 +3,8 @@
 A command module defines ``register(subparsers)``, which adds its parser and sets
 ``func`` to a callable taking the parsed arguments and returning an exit status. Errors
 caused by bad input (:class:`nsrl.errors.UserInputError`) become a one-line message on
-stderr and exit status 2, never a traceback.
+stderr and exit status 2, never a traceback. Compiled JAX programs persist between runs
+(:mod:`nsrl.compile_cache`; ``NSRL_COMPILE_CACHE=0`` turns that off).
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import argparse
 import importlib
 import sys
 
+from nsrl.compile_cache import enable as enable_compile_cache
 from nsrl.errors import UserInputError
 
 # One module per sub-command, in the order `nsrl --help` lists them.
@@ -48,6 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    enable_compile_cache()
     try:
         return int(args.func(args) or 0)
     except UserInputError as exc:

@@ -98,13 +98,16 @@ def run(args: argparse.Namespace) -> int:
     cfg = config_from_args(args, env)
     started = time.perf_counter()
     result = _fit(env, cfg, args, out)
-    learn_seconds = time.perf_counter() - started
+    # A resumed run counts the iterations the interrupted process finished, too.
+    process_seconds = time.perf_counter() - started
+    learn_seconds = result.seconds_before_resume + process_seconds
     machine = StateMachine(result.machine.modes, result.machine.transitions, result.machine.feature_names,
                            result.machine.action_names, env.name, _provenance(args, cfg, env, result))
     print(to_text(machine))
     machine.save(out / "policy.json")
 
     report = {"env": env.name, "seed": args.seed, "learn_seconds": learn_seconds,
+              "learn_seconds_before_resume": result.seconds_before_resume,
               "iterations": len(result.history), "best_iteration": result.best_iteration,
               "seconds": result.seconds, "history": [asdict(r) for r in result.history]}
     t0 = time.perf_counter()
@@ -116,7 +119,9 @@ def run(args: argparse.Namespace) -> int:
     (out / "eval.json").write_text(json.dumps(report, indent=2) + "\n")
     print(f"learned in {learn_seconds:.1f} s over {len(result.history)} iterations "
           f"(teacher {result.seconds['teacher']:.1f} s, student {result.seconds['student']:.1f} s, "
-          f"validation {result.seconds['validation']:.1f} s); wrote {out / 'policy.json'}, {out / 'eval.json'}")
+          f"validation {result.seconds['validation']:.1f} s"
+          + (f"; {result.seconds_before_resume:.1f} s of it before the resume" if args.resume else "")
+          + f"); wrote {out / 'policy.json'}, {out / 'eval.json'}")
     if not args.no_plots:
         for path in write_plots(env, machine, result, out):
             print(f"wrote {path}")

@@ -131,6 +131,8 @@ class IterationRecord:
     seconds_teacher: float
     seconds_student: float
     seconds_validation: float
+    #: the whole iteration's wall time (0 in checkpoints written before it was recorded)
+    seconds_wall: float = 0.0
 
 
 @dataclass
@@ -141,6 +143,8 @@ class FitResult:
     # What the student saw in its last iteration, for plots like thesis Figure 5-4.
     last_segments: SegmentData | None = None
     last_responsibilities: np.ndarray | None = None
+    #: wall time of the iterations an earlier, interrupted process ran (0 unless resumed)
+    seconds_before_resume: float = 0.0
 
     @property
     def seconds(self) -> dict[str, float]:
@@ -176,13 +180,14 @@ class AdaptiveTeaching:
             if ckpt is None or not ckpt.exists():
                 raise UserInputError(f"--resume: no checkpoint in {checkpoint_dir}")
             run.load(ckpt)
+        before = sum(r.seconds_wall for r in run.history)
         while not run.finished:
             record = run.iterate()
             if ckpt is not None:
                 run.save(ckpt)
             if callback is not None:
                 callback(record)
-        return run.result()
+        return replace(run.result(), seconds_before_resume=before)
 
 
 class _Run:
@@ -303,7 +308,8 @@ class _Run:
             teacher_loss=float(cost.mean()),
             teacher_success=float(((np.asarray(replays.safety) <= 0.05) & (np.asarray(replays.goal) < 0.1)).mean()),
             student_cost=self.student.cost, validation_cost=val_cost, validation_success=val_success,
-            restarted=False, seconds_teacher=t1 - t0, seconds_student=t2 - t1, seconds_validation=t3 - t2)
+            restarted=False, seconds_teacher=t1 - t0, seconds_student=t2 - t1, seconds_validation=t3 - t2,
+            seconds_wall=t3 - t0)
         self.iteration += 1
         self.since_restart += 1
         self._stopping_rules(record)
