@@ -8,7 +8,8 @@ results.
 
 The cache is on for the command line. ``NSRL_COMPILE_CACHE=0`` turns it off;
 ``NSRL_COMPILE_CACHE_DIR`` moves it (default ``$XDG_CACHE_HOME/nsrl/jax``, else
-``~/.cache/nsrl/jax``). It has no eviction: delete the directory to reclaim the space.
+``~/.cache/nsrl/jax``). It is capped at :data:`MAX_BYTES`; JAX drops the least recently used
+programs beyond that (all eight control benchmarks need about 16 MB).
 """
 
 from __future__ import annotations
@@ -18,6 +19,8 @@ from pathlib import Path
 
 #: compilations faster than this are not worth a disk entry
 MIN_COMPILE_SECONDS = 0.5
+#: size cap of the cache directory
+MAX_BYTES = 1 << 30
 
 
 def default_dir() -> Path:
@@ -44,4 +47,5 @@ def enable(directory: str | Path | None = None, min_compile_seconds: float = MIN
 
     jax.config.update("jax_compilation_cache_dir", str(path))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", min_compile_seconds)
+    jax.config.update("jax_compilation_cache_max_size", MAX_BYTES)
     return path
