@@ -1,6 +1,6 @@
 """A persistent cache of JAX's compiled programs, shared by every ``nsrl`` process.
 
-Most of a short run's time can be XLA compilation (about 20 s of a car run). With the cache
+Much of a short run's time is XLA compilation (about 45 s of a 100 s car run). With the cache
 on, a second run of the same command, or any run that builds the same simulator and
 learner programs, loads them from disk instead. Compiled programs are looked up by their
 HLO, the JAX version and the machine, so a hit gives the same executable and bit-identical
