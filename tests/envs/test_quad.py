@@ -13,7 +13,7 @@ from env_contract import (assert_deterministic, assert_jit_vmap_grad, assert_spl
                           assert_step_is_pure, episodes)
 
 from nsrl.envs import EnvError, EvalCaps, make
-from nsrl.envs.quad import MAX_SEGMENTS, TURN_HIGH_RANGE, TURN_LOW_RANGE
+from nsrl.envs.quad import MAX_SEGMENTS, SEGMENT_LENGTH, TURN_HIGH_RANGE, TURN_LOW_RANGE, X_OFFSET
 from nsrl.programs.executor import compile_machine
 from nsrl.programs.statemachine import StateMachine
 from nsrl.rollout import evaluate_batch
@@ -147,8 +147,8 @@ def test_segment_count_is_validated(env):
 def tunnel_geometry(count):
     """Start and end x of every padded segment, and the mask of the real ones."""
     index = jnp.arange(MAX_SEGMENTS)
-    starts = 3.0 + index
-    return starts, starts + 1.0, index < count
+    starts = X_OFFSET + SEGMENT_LENGTH * index
+    return starts, starts + SEGMENT_LENGTH, index < count
 
 
 def _all_segment_safety(env, state, params):

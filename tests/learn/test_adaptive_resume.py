@@ -25,8 +25,6 @@ def test_runs_both_iterations_and_writes_a_machine(uninterrupted):
     machine = uninterrupted.machine
     assert machine.env == "car" and 1 <= machine.num_modes <= 3
     assert all(r.seconds_teacher > 0 for r in uninterrupted.history)
-    for r in uninterrupted.history:  # the wall time covers the teacher, student and validation
-        assert r.seconds_wall >= r.seconds_teacher + r.seconds_student + r.seconds_validation - 1e-6
     assert uninterrupted.seconds_before_resume == 0.0
 
 
@@ -37,7 +35,7 @@ def test_resume_ends_with_the_same_policy(tmp_path, uninterrupted):
     resumed = AdaptiveTeaching(TINY).fit(env, seed=3, checkpoint_dir=tmp_path, resume=True)
     assert resumed.machine.to_dict() == uninterrupted.machine.to_dict()
     # The interrupted process's iteration still counts toward the run's learning time.
-    assert resumed.seconds_before_resume == pytest.approx(first.history[0].seconds_wall)
+    assert resumed.seconds_before_resume == pytest.approx(first.history[0].seconds)
     assert resumed.seconds_before_resume > 0
     assert [r.validation_cost for r in resumed.history] == pytest.approx(
         [r.validation_cost for r in uninterrupted.history])

@@ -131,8 +131,11 @@ class IterationRecord:
     seconds_teacher: float
     seconds_student: float
     seconds_validation: float
-    #: the whole iteration's wall time (0 in checkpoints written before it was recorded)
-    seconds_wall: float = 0.0
+
+    @property
+    def seconds(self) -> float:
+        """The iteration's wall time: teacher, student and validation run one after another."""
+        return self.seconds_teacher + self.seconds_student + self.seconds_validation
 
 
 @dataclass
@@ -180,7 +183,7 @@ class AdaptiveTeaching:
             if ckpt is None or not ckpt.exists():
                 raise UserInputError(f"--resume: no checkpoint in {checkpoint_dir}")
             run.load(ckpt)
-        before = sum(r.seconds_wall for r in run.history)
+        before = sum(r.seconds for r in run.history)
         while not run.finished:
             record = run.iterate()
             if ckpt is not None:
@@ -308,8 +311,7 @@ class _Run:
             teacher_loss=float(cost.mean()),
             teacher_success=float(((np.asarray(replays.safety) <= 0.05) & (np.asarray(replays.goal) < 0.1)).mean()),
             student_cost=self.student.cost, validation_cost=val_cost, validation_success=val_success,
-            restarted=False, seconds_teacher=t1 - t0, seconds_student=t2 - t1, seconds_validation=t3 - t2,
-            seconds_wall=t3 - t0)
+            restarted=False, seconds_teacher=t1 - t0, seconds_student=t2 - t1, seconds_validation=t3 - t2)
         self.iteration += 1
         self.since_restart += 1
         self._stopping_rules(record)
