@@ -115,3 +115,16 @@ def test_real_process_prints_one_line_and_exits_2(bad_files):
     assert result.stderr.splitlines() == [
         "nsrl eval: error: the policy reads 6 features but env 'car' has 5 (x, y, 5theta, d1, d2)"
     ]
+
+
+@pytest.mark.parametrize(("value", "expected"), [
+    ("-0.1", "--clearance-margin: must be non-negative, got -0.1"),
+    ("wide", "--clearance-margin: expected a number or 'off', got 'wide'"),
+])
+def test_train_clearance_margin_must_be_a_non_negative_number_or_off(capfd, tmp_path, value, expected):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["train", "car", "--out", str(tmp_path), "--clearance-margin", value])
+    captured = capfd.readouterr()
+    assert exit_info.value.code == 2
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and expected in lines[0], captured.err

@@ -101,6 +101,7 @@ def learn(env: Env, seed: int, run_dir: Path, cfg: AdaptiveConfig, budget: str) 
         "iterations": len(result.history),
         "best_iteration": result.best_iteration,
         "config": json.loads(json.dumps(cfg.resolved(env).to_dict())),
+        "tightened_guards": [asdict(g) for g in result.tightened],
     }
     m = result.machine
     machine = StateMachine(m.modes, m.transitions, m.feature_names, m.action_names, env.name, provenance)
@@ -109,7 +110,8 @@ def learn(env: Env, seed: int, run_dir: Path, cfg: AdaptiveConfig, budget: str) 
               "learn_cpu_seconds": cpu_seconds, "resumed": resumed,
               "learn_seconds_before_resume": result.seconds_before_resume,
               "iterations": len(result.history), "best_iteration": result.best_iteration,
-              "seconds": result.seconds, "history": [asdict(r) for r in result.history]}
+              "seconds": result.seconds, "tightened_guards": [asdict(g) for g in result.tightened],
+              "history": [asdict(r) for r in result.history]}
     (run_dir / "learn.json").write_text(json.dumps(record, indent=2) + "\n")
     return record
 

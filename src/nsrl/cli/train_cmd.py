@@ -53,10 +53,25 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="training episodes the student is validated on each iteration (default 100)")
     p.add_argument("--no-adapt", action="store_true",
                    help="ablation: the teacher is not pulled toward the student (plain imitation, thesis §5.3)")
+    p.add_argument("--clearance-margin", type=_margin, default=None, metavar="M",
+                   help="after learning, guards on obstacle clearances (the car's d1, d2) move to the closest "
+                        "approach training shows safe plus M (default 0.1); 'off' keeps EM's thresholds")
     p.add_argument("--eval-rollouts", type=int, default=1000, help="rollouts per split in eval.json")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
+
+
+def _margin(text: str) -> float | str:
+    if text == "off":
+        return "off"
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number or 'off', got {text!r}") from None
+    if not value >= 0:
+        raise argparse.ArgumentTypeError(f"must be non-negative, got {text}")
+    return value
 
 
 def config_from_args(args: argparse.Namespace, env: Env) -> AdaptiveConfig:
@@ -68,6 +83,8 @@ def config_from_args(args: argparse.Namespace, env: Env) -> AdaptiveConfig:
         cfg = replace(cfg, num_teachers=args.teachers)
     if args.no_adapt:
         cfg = replace(cfg, adapt=False)
+    if args.clearance_margin is not None:
+        cfg = replace(cfg, clearance_margin=None if args.clearance_margin == "off" else args.clearance_margin)
     # Budget flags (small values make quick smoke runs).
     sizes = {"reference_samples": args.reference_samples, "rho": args.rho,
              "validation_rollouts": args.validation_rollouts}
@@ -109,7 +126,10 @@ def run(args: argparse.Namespace) -> int:
     report = {"env": env.name, "seed": args.seed, "learn_seconds": learn_seconds,
               "learn_seconds_before_resume": result.seconds_before_resume,
               "iterations": len(result.history), "best_iteration": result.best_iteration,
-              "seconds": result.seconds, "history": [asdict(r) for r in result.history]}
+              "seconds": result.seconds, "tightened_guards": [asdict(g) for g in result.tightened],
+              "history": [asdict(r) for r in result.history]}
+    for guard in result.tightened:
+        print(f"clearance tightened {guard.describe()}")
     t0 = time.perf_counter()
     for split in ("train", "test"):
         summary = evaluate(env, machine, split, args.eval_rollouts, seed=1)
@@ -119,7 +139,7 @@ def run(args: argparse.Namespace) -> int:
     (out / "eval.json").write_text(json.dumps(report, indent=2) + "\n")
     print(f"learned in {learn_seconds:.1f} s over {len(result.history)} iterations "
           f"(teacher {result.seconds['teacher']:.1f} s, student {result.seconds['student']:.1f} s, "
-          f"validation {result.seconds['validation']:.1f} s"
+          f"validation {result.seconds['validation']:.1f} s, tightening {result.seconds['tightening']:.1f} s"
           + (f"; {result.seconds_before_resume:.1f} s of it before the resume" if args.resume else "")
           + f"); wrote {out / 'policy.json'}, {out / 'eval.json'}")
     if not args.no_plots:
@@ -158,6 +178,7 @@ def _provenance(args: argparse.Namespace, cfg: AdaptiveConfig, env: Env, result:
         "iterations": len(result.history),
         "best_iteration": result.best_iteration,
         "config": json.loads(json.dumps(cfg.resolved(env).to_dict())),
+        "tightened_guards": [asdict(g) for g in result.tightened],
     }
 
 

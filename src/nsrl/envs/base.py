@@ -81,6 +81,9 @@ class Env(abc.ABC):
     gym_id: str = ""
     state_names: tuple[str, ...] = ()
     feature_names: tuple[str, ...] = ()
+    #: features that measure a free distance to an obstacle (0 = touching); a guard
+    #: ``f ≤ c`` on one is tightened after learning (:mod:`nsrl.learn.clearance`)
+    clearance_features: tuple[str, ...] = ()
     action_names: tuple[str, ...] = ()
     #: base integration step used at test time
     dt: float = 0.02

@@ -77,6 +77,7 @@ class Car(Env):
     gym_id = "nsrl/Car-v0"
     state_names = ("x", "y", "theta")
     feature_names = ("x", "y", "5theta", "d1", "d2")
+    clearance_features = ("d1", "d2")  # corner gaps to the front and back cars
     action_names = ("v", "w")
     dt = 0.02
     max_dt = 0.1

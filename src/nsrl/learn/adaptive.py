@@ -17,7 +17,9 @@ student failing 14% of training episodes), otherwise restart from scratch; also 
 the best cost is above 1 three iterations after the last restart. After each iteration
 half the teachers (``worst_teachers``) move to the worst validation episodes and the others
 get fresh training states; each fitted student loses every transition whose removal does not
-raise its validation cost (``prune_edges``). A checkpoint is written after every
+raise its validation cost (``prune_edges``). After the loop, guards on obstacle clearances
+are moved to the closest approach the validation episodes show to be safe plus a margin
+(``clearance_margin``, :mod:`nsrl.learn.clearance`). A checkpoint is written after every
 iteration; :meth:`AdaptiveTeaching.fit` with ``resume=True`` continues from it and ends with
 the same policy as an uninterrupted run.
 """
@@ -39,6 +41,7 @@ import numpy as np
 from nsrl.envs.base import Env, EvalCaps
 from nsrl.errors import UserInputError
 from nsrl.evaluation import sample_episodes
+from nsrl.learn.clearance import TightenedGuard, tighten_clearance_guards
 from nsrl.learn.em import ModeGaussians
 from nsrl.learn.loopfree import Plan, plan_actions, plan_from_segments, replay_plan
 from nsrl.learn.references import sample_references
@@ -82,6 +85,11 @@ class AdaptiveConfig:
     #: validation cost (Occam's razor on the guards: an edge fitted to one stray teacher
     #: segment can make the whole machine cycle)
     prune_edges: bool = True
+    #: after the loop, each guard ``f ≤ c`` on one of the environment's clearance features
+    #: (``Env.clearance_features``) becomes ``min(c, closest safe c + margin)``, the closest
+    #: safe value read from the validation episodes (:mod:`nsrl.learn.clearance`); ``None``:
+    #: keep EM's thresholds. A post-processing step, so a checkpoint resumes under any value.
+    clearance_margin: float | None = 0.1
     teacher: TeacherConfig = field(default_factory=TeacherConfig)
     student: StudentConfig = field(default_factory=StudentConfig)
 
@@ -113,6 +121,8 @@ class AdaptiveConfig:
         student = replace(cfg.student, num_modes=cfg.num_modes, guard_atoms=cfg.guard_atoms)
         if cfg.num_teachers < 1 or cfg.segments < 1 or cfg.steps_per_segment < 1 or cfg.max_iterations < 1:
             raise UserInputError("teachers, segments, steps per segment and iterations must be positive")
+        if cfg.clearance_margin is not None and not cfg.clearance_margin >= 0:
+            raise UserInputError(f"the clearance margin must be non-negative, got {cfg.clearance_margin}")
         return replace(cfg, student=student)
 
     def to_dict(self) -> dict[str, Any]:
@@ -140,7 +150,7 @@ class IterationRecord:
 
 @dataclass
 class FitResult:
-    machine: StateMachine  # the best deterministic student, unreachable modes pruned
+    machine: StateMachine  # the best deterministic student, unreachable modes pruned, clearances tightened
     history: list[IterationRecord]
     best_iteration: int
     # What the student saw in its last iteration, for plots like thesis Figure 5-4.
@@ -148,6 +158,9 @@ class FitResult:
     last_responsibilities: np.ndarray | None = None
     #: wall time of the iterations an earlier, interrupted process ran (0 unless resumed)
     seconds_before_resume: float = 0.0
+    #: the guards that clearance tightening moved, with EM's thresholds
+    tightened: tuple[TightenedGuard, ...] = ()
+    seconds_tightening: float = 0.0
 
     @property
     def seconds(self) -> dict[str, float]:
@@ -155,6 +168,7 @@ class FitResult:
             "teacher": sum(r.seconds_teacher for r in self.history),
             "student": sum(r.seconds_student for r in self.history),
             "validation": sum(r.seconds_validation for r in self.history),
+            "tightening": self.seconds_tightening,
         }
 
 
@@ -190,7 +204,22 @@ class AdaptiveTeaching:
                 run.save(ckpt)
             if callback is not None:
                 callback(record)
-        return replace(run.result(), seconds_before_resume=before)
+        result = replace(run.result(), seconds_before_resume=before)
+        if cfg.clearance_margin is None:
+            return result
+        t0 = time.perf_counter()
+        machine, tightened = run.tighten(result.machine, cfg.clearance_margin)
+        return replace(result, machine=machine, tightened=tuple(tightened),
+                       seconds_tightening=time.perf_counter() - t0)
+
+
+def tighten_clearances(env: Env, machine: StateMachine, seed: int, margin: float,
+                       config: AdaptiveConfig | None = None) -> tuple[StateMachine, list[TightenedGuard]]:
+    """Clearance tightening exactly as :meth:`AdaptiveTeaching.fit` applies it after a run
+    with ``seed`` and ``config`` (the same validation episodes and caps), with ``margin``;
+    for studying the margin on a learned machine without learning it again."""
+    cfg = (config or AdaptiveConfig.for_env(env)).resolved(env)
+    return _Run(env, cfg, seed).tighten(machine, margin)
 
 
 class _Run:
@@ -330,7 +359,7 @@ class _Run:
         Best first: each round tries every single removal and applies the cheapest one, so a
         stray edge goes before edges whose removal merely cannot make a broken machine worse.
         """
-        machine, caps = student.machine, self._trial_caps()
+        machine, caps = student.machine, self.trial_caps()
         best = self._validation_cost(machine, caps)
         while True:
             trials = []
@@ -347,7 +376,11 @@ class _Run:
             machine, best = candidate, cost
         return replace(student, machine=machine)
 
-    def _trial_caps(self) -> EvalCaps:
+    def tighten(self, machine: StateMachine, margin: float) -> tuple[StateMachine, list[TightenedGuard]]:
+        """Clearance tightening on this run's validation episodes (training split)."""
+        return tighten_clearance_guards(self.env, machine, self.val_params, self.val_inits, self.trial_caps(), margin)
+
+    def trial_caps(self) -> EvalCaps:
         """Caps for pruning trials: a training episode of a finite system needs at most a few
         times the teachers' segments and horizon; a cycling machine is cut off there instead of
         running to the test caps (500 switches on the car). Infinite systems keep their horizon."""
@@ -414,8 +447,9 @@ class _Run:
         if state.get("version") != CHECKPOINT_VERSION or state.get("env") != self.env.name:
             raise UserInputError(f"checkpoint {path} is for another run (env {state.get('env')!r})")
         # A resumed run may raise the iteration limit; every other setting must match.
-        saved = dict(state.get("config") or {}, max_iterations=None)
-        wanted = dict(json.loads(json.dumps(self.cfg.to_dict())), max_iterations=None)
+        # Clearance tightening runs after the loop, so its margin may change too.
+        saved = dict(state.get("config") or {}, max_iterations=None, clearance_margin=None)
+        wanted = dict(json.loads(json.dumps(self.cfg.to_dict())), max_iterations=None, clearance_margin=None)
         teacher = saved.get("teacher")
         if isinstance(teacher, dict) and "method" not in teacher:
             # written before the teacher had a method: a gradient run, the CEM settings unused
