@@ -93,3 +93,25 @@ def test_no_clearance_features_no_change_and_a_negative_margin_is_refused():
     assert tighten_clearance_guards(env, machine, params, inits, env.caps, margin=0.1) == (machine, [])
     with pytest.raises(ValueError, match="non-negative"):
         tighten_clearance_guards(BatteryRover(), machine, params, inits, env.caps, margin=-0.1)
+
+
+def test_fit_tightens_after_the_loop_and_records_what_it_moved():
+    from dataclasses import replace
+
+    from nsrl.learn.adaptive import AdaptiveConfig, AdaptiveTeaching, tighten_clearances
+    from nsrl.learn.teacher import TeacherConfig
+
+    small = AdaptiveConfig(num_teachers=6, max_iterations=2, reference_samples=20, rho=5, validation_rollouts=20,
+                           teacher=TeacherConfig(restarts=8, screen=4, iterations=60))
+    env = BatteryRover()
+    plain = AdaptiveTeaching(replace(small, clearance_margin=None)).fit(env, seed=0)
+    assert plain.tightened == () and plain.seconds["tightening"] == 0.0
+    # A margin of 0 moves every clearance guard that sits above its closest safe value.
+    tight = AdaptiveTeaching(replace(small, clearance_margin=0.0)).fit(env, seed=0)
+    expected, changes = tighten_clearances(env, plain.machine, seed=0, margin=0.0, config=small)
+    assert tight.machine == expected
+    assert tight.tightened == tuple(changes) and len(changes) == 1  # m0 → m1 on the battery
+    assert tight.seconds["tightening"] > 0.0
+    for change in tight.tightened:
+        assert tight.machine.guard(change.source, change.target).threshold == pytest.approx(change.tightened)
+        assert plain.machine.guard(change.source, change.target).threshold == pytest.approx(change.learned)
