@@ -76,3 +76,15 @@ def test_a_checkpoint_from_before_teacher_methods_resumes_as_a_gradient_run(tmp_
     with pytest.raises(UserInputError, match="configuration"):  # it was not a CEM run
         AdaptiveTeaching(replace(TINY, teacher=replace(TINY.teacher, method="cem"))).fit(
             env, seed=3, checkpoint_dir=cem, resume=True)
+
+
+def test_a_finished_run_resumes_under_another_clearance_margin(tmp_path, uninterrupted):
+    # Tightening runs after the loop: a finished checkpoint re-tightens without learning again.
+    env = make("car")
+    AdaptiveTeaching(TINY).fit(env, seed=3, checkpoint_dir=tmp_path)
+    untightened = AdaptiveTeaching(replace(TINY, clearance_margin=None)).fit(
+        env, seed=3, checkpoint_dir=tmp_path, resume=True)
+    assert untightened.tightened == ()
+    assert len(untightened.history) == len(uninterrupted.history)
+    assert [r.validation_cost for r in untightened.history] == pytest.approx(
+        [r.validation_cost for r in uninterrupted.history])
