@@ -78,13 +78,13 @@ def test_a_checkpoint_from_before_teacher_methods_resumes_as_a_gradient_run(tmp_
             env, seed=3, checkpoint_dir=cem, resume=True)
 
 
-def test_a_finished_run_resumes_under_another_clearance_margin(tmp_path, uninterrupted):
+def test_a_finished_run_resumes_under_another_clearance_margin(tmp_path):
     # Tightening runs after the loop: a finished checkpoint re-tightens without learning again.
     env = make("car")
-    AdaptiveTeaching(TINY).fit(env, seed=3, checkpoint_dir=tmp_path)
-    untightened = AdaptiveTeaching(replace(TINY, clearance_margin=None)).fit(
+    one = replace(TINY, max_iterations=1)
+    first = AdaptiveTeaching(one).fit(env, seed=3, checkpoint_dir=tmp_path)
+    untightened = AdaptiveTeaching(replace(one, clearance_margin=None)).fit(
         env, seed=3, checkpoint_dir=tmp_path, resume=True)
-    assert untightened.tightened == ()
-    assert len(untightened.history) == len(uninterrupted.history)
-    assert [r.validation_cost for r in untightened.history] == pytest.approx(
-        [r.validation_cost for r in uninterrupted.history])
+    assert untightened.tightened == () and untightened.seconds["tightening"] == 0.0
+    assert [r.validation_cost for r in untightened.history] == [r.validation_cost for r in first.history]
+    assert untightened.seconds_before_resume == pytest.approx(first.history[0].seconds)

@@ -101,7 +101,7 @@ def test_fit_tightens_after_the_loop_and_records_what_it_moved():
     from nsrl.learn.adaptive import AdaptiveConfig, AdaptiveTeaching, tighten_clearances
     from nsrl.learn.teacher import TeacherConfig
 
-    small = AdaptiveConfig(num_teachers=6, max_iterations=2, reference_samples=20, rho=5, validation_rollouts=20,
+    small = AdaptiveConfig(num_teachers=6, max_iterations=1, reference_samples=20, rho=5, validation_rollouts=20,
                            teacher=TeacherConfig(restarts=8, screen=4, iterations=60))
     env = BatteryRover()
     plain = AdaptiveTeaching(replace(small, clearance_margin=None)).fit(env, seed=0)
