@@ -9,7 +9,7 @@ from nsrl.compile_cache import enable; enable()
 from nsrl.envs import make
 from nsrl.evaluation import evaluate_outcomes
 from nsrl.learn.adaptive import AdaptiveConfig, _Run
-from nsrl.programs.statemachine import StateMachine, Threshold
+from nsrl.programs.statemachine import StateMachine
 sys.path.insert(0, "benchmarks"); from clearance_margin_sweep import untightened
 for path in sys.argv[1:]:
     m = StateMachine.load(path); env = make("car"); seed = m.provenance["seed"]
