@@ -24,11 +24,8 @@ def untightened(machine: StateMachine) -> StateMachine:
     for guard in machine.provenance.get("tightened_guards", []):
         old = machine.guard(guard["source"], guard["target"])
         assert isinstance(old, Threshold)
-        moved = Threshold(old.feature, old.op, guard["learned"])
-        machine = StateMachine(machine.modes, tuple(
-            t if (t.source, t.target) != (guard["source"], guard["target"]) else type(t)(t.source, t.target, moved)
-            for t in machine.transitions), machine.feature_names, machine.action_names, machine.env,
-            machine.provenance)
+        machine = machine.replace_guard(guard["source"], guard["target"],
+                                        Threshold(old.feature, old.op, guard["learned"]))
     return machine
 
 

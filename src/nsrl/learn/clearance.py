@@ -21,7 +21,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
-import jax
 import numpy as np
 
 from nsrl.envs.base import Array, Env, EvalCaps, Params
@@ -65,19 +64,18 @@ def tighten_clearance_guards(env: Env, machine: StateMachine, params: Params, in
 
     def success(candidate: StateMachine) -> float:
         outcome = evaluate_batch(env, compile_machine(candidate), params, inits, caps)
-        return float(np.asarray(jax.device_get(outcome.success)).mean())
+        return float(np.asarray(outcome.success).mean())
 
     required = success(machine)
     changes: list[TightenedGuard] = []
-    for index, transition in enumerate(machine.transitions):
+    for transition in machine.transitions:
         guard = transition.guard
         if (transition.source == START or not isinstance(guard, Threshold) or guard.op != "<="
                 or guard.feature not in clearance or guard.threshold <= 0):
             continue
 
-        def with_threshold(value: float, at: int = index, old: Transition = transition) -> StateMachine:
-            moved = replace(old, guard=replace(old.guard, threshold=value))
-            return replace(machine, transitions=machine.transitions[:at] + (moved,) + machine.transitions[at + 1:])
+        def with_threshold(value: float, edge: Transition = transition) -> StateMachine:
+            return machine.replace_guard(edge.source, edge.target, replace(edge.guard, threshold=value))
 
         low, high = 0.0, float(guard.threshold)  # success(high) ≥ required; low is not known to be
         if success(with_threshold(low)) >= required:

@@ -178,10 +178,14 @@ class StateMachine:
                             self.env, dict(self.provenance))
 
     def replace_guard(self, source: str, target: str, guard: Guard) -> "StateMachine":
-        """A copy with the guard ``source → target`` replaced (or added)."""
-        kept = tuple(t for t in self.transitions if not (t.source == source and t.target == target))
-        return StateMachine(self.modes, kept + (Transition(source, target, guard),),
-                            self.feature_names, self.action_names, self.env, dict(self.provenance))
+        """A copy with the guard ``source → target`` replaced in place (or added at the end)."""
+        edge = Transition(source, target, guard)
+        if self.guard(source, target) is None:
+            transitions = self.transitions + (edge,)
+        else:
+            transitions = tuple(edge if (t.source, t.target) == (source, target) else t for t in self.transitions)
+        return StateMachine(self.modes, transitions, self.feature_names, self.action_names, self.env,
+                            dict(self.provenance))
 
     # -- serialisation ---------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
