@@ -9,7 +9,6 @@ compilation.
 from __future__ import annotations
 
 import json
-import os
 
 import pytest
 
@@ -25,17 +24,12 @@ TINY = ["--max-iterations", "1", "--teachers", "2", "--teacher-restarts", "4", "
 
 
 # Each run is dominated by compiling the teacher for that benchmark. Measured one at a time on
-# the idle 2-core machine (2026-12-17): 12–21 s for each of the seven non-MJX benchmarks, so
-# they all run by default; the swimmer's MJX run takes 215 s (teacher compilation 174 s), so it
-# is opt-in (NSRL_SLOW_TESTS=1) to keep the suite within its time budget. The swimmer's
-# environment, MJX gradients and Gymnasium adapter are tested in tests/envs.
-SLOW = pytest.mark.skipif(not os.environ.get("NSRL_SLOW_TESTS"),
-                          reason="compiles the swimmer's MJX teacher (about 4 min); set NSRL_SLOW_TESTS=1")
-DEFAULT = tuple(name for name in BENCHMARKS if name != "swimmer")
-CASES = [name if name in DEFAULT else pytest.param(name, marks=SLOW) for name in BENCHMARKS]
+# the 2-core machine (2026-12-17): 12–21 s for each of the seven JAX benchmarks; the swimmer,
+# whose steps are CPU MuJoCo's through a host callback, 50 s on one core (215 s when they were
+# MJX's, which had kept it out of the default suite).
 
 
-@pytest.mark.parametrize("name", CASES)
+@pytest.mark.parametrize("name", BENCHMARKS)
 def test_tiny_train_run_writes_a_policy_for_the_benchmark(name, tmp_path, capsys):
     env = make(name)
     assert main(["train", name, "--seed", "0", "--out", str(tmp_path), *TINY]) == 0

@@ -1,8 +1,9 @@
-"""Swimmer (reference §3.8): the MJCF, MJX against CPU MuJoCo, jit/vmap/grad, the
-link-length interpolation of the MJX model, the proportional controller, and the splits.
+"""Swimmer (reference §3.8): the MJCF, the CPU MuJoCo steps and the MJX model behind their
+gradient, jit/vmap/grad, the link-length interpolation of the MJX model, the proportional
+controller, divergence, and the splits.
 
-Compiling an MJX step with its gradient takes about a minute on a 2-core machine, so all of
-jit, vmap, grad and the agreement with CPU MuJoCo are checked by one compiled function.
+Compiling an MJX step with its gradient takes about a minute on a 2-core machine, so jit,
+vmap, grad and the agreement with a plain CPU MuJoCo loop are checked by one compiled function.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from env_contract import assert_deterministic, assert_splits_sample_within_range
 from mujoco import mjx
 
 from nsrl.envs import EnvError, make
-from nsrl.envs.swimmer import FRAME_SKIP, mjx_model, mujoco_model
+from nsrl.envs.swimmer import FRAME_SKIP, _simulate, mjx_model, mujoco_model, simulate
 
 CONTROL_STEPS = 8
 
@@ -85,7 +86,7 @@ def cpu_rollout(length: float, state: np.ndarray, actions: np.ndarray) -> np.nda
     return np.stack(out)
 
 
-def test_mjx_agrees_with_cpu_mujoco_and_jit_vmap_grad_work(env):
+def test_steps_are_cpu_mujoco_and_jit_vmap_grad_work(env):
     rng = np.random.default_rng(0)
     lengths = np.array([1.0, 0.75, 0.9], dtype=np.float32)
     scales = np.array([5.0, 5.0, 2.0])  # off the interpolation nodes, stay clear of joint limits
@@ -105,7 +106,8 @@ def test_mjx_agrees_with_cpu_mujoco_and_jit_vmap_grad_work(env):
     (values, trajectories), grads = fn(jnp.asarray(actions), states, params)
     for i, length in enumerate(lengths):
         expected = cpu_rollout(float(length), np.asarray(states[i], np.float64), actions[i].astype(np.float64))
-        np.testing.assert_allclose(np.asarray(trajectories[i]), expected, rtol=1e-4, atol=2e-4)
+        # The steps are MuJoCo's own; only the float32 state between control steps differs.
+        np.testing.assert_allclose(np.asarray(trajectories[i]), expected, rtol=1e-5, atol=1e-5)
     assert np.abs(np.asarray(trajectories[:, -1, 3:6])).max() > 0.2  # the joints really moved
     grads = np.asarray(grads)
     assert np.all(np.isfinite(grads)) and np.abs(grads).max() > 0.0
@@ -115,6 +117,43 @@ def test_mjx_agrees_with_cpu_mujoco_and_jit_vmap_grad_work(env):
     plus = fn(jnp.asarray(actions + h * direction), states, params)[0][0]
     minus = fn(jnp.asarray(actions - h * direction), states, params)[0][0]
     np.testing.assert_allclose((plus - minus) / (2 * h), np.linalg.norm(grads.reshape(3, -1), axis=1), rtol=0.05)
+
+
+def test_mjx_model_behind_the_gradient_agrees_with_cpu_mujoco(env):
+    """The gradient is MJX's; its forward step must be the CPU step it differentiates."""
+    rng = np.random.default_rng(1)
+    n = 12
+    lengths = jnp.asarray(rng.choice([1.0, 0.75, 0.9], n), jnp.float32)
+    states = jnp.asarray(np.concatenate([rng.uniform(-0.5, 0.5, (n, 6)), rng.uniform(-2, 2, (n, 6))], 1),
+                         jnp.float32)
+    ctrls = jnp.asarray(rng.uniform(-1, 1, (n, 3)), jnp.float32)
+    dts = jnp.asarray(rng.uniform(0.01, 0.08, n), jnp.float32)
+    cpu = jax.jit(jax.vmap(simulate))(states, ctrls, lengths, dts)
+    mjx_step = jax.jit(jax.vmap(_simulate))(states, ctrls, lengths, dts)
+    np.testing.assert_allclose(np.asarray(mjx_step), np.asarray(cpu), rtol=1e-4, atol=2e-4)
+    assert np.abs(np.asarray(cpu - states)).max() > 0.01  # the step moved the state
+
+
+def test_each_episode_keeps_its_length_and_dt_and_divergence_is_nan():
+    rng = np.random.default_rng(2)
+    n = 6
+    states = jnp.asarray(rng.uniform(-0.3, 0.3, (n, 12)), jnp.float32)
+    ctrls = jnp.asarray(rng.uniform(-1, 1, (n, 3)), jnp.float32)
+    lengths = jnp.asarray([1.0, 0.75, 1.0, 0.75, 0.9, 1.0], jnp.float32)
+    dts = jnp.asarray([0.04, 0.04, 0.08, 0.02, 0.05, 0.04], jnp.float32)
+    batch = np.asarray(jax.vmap(simulate)(states, ctrls, lengths, dts))
+    for i in range(n):
+        alone = np.asarray(simulate(states[i], ctrls[i], lengths[i], dts[i]))
+        np.testing.assert_array_equal(batch[i], alone)
+    assert not np.allclose(batch[0], batch[2])  # same length, other dt
+    assert not np.allclose(batch[0], batch[1])  # same dt, other length
+    # A non-finite input, or a state past MuJoCo's bound (which MuJoCo would silently reset to
+    # its initial pose), comes back NaN; the other episodes of the batch are unaffected.
+    broken = states.at[1, 7].set(jnp.nan).at[3, 8].set(1e12)
+    out = np.asarray(jax.vmap(simulate)(broken, ctrls, lengths, dts))
+    assert np.isnan(out[1]).all() and np.isnan(out[3]).all()
+    np.testing.assert_array_equal(out[[0, 2, 4, 5]], batch[[0, 2, 4, 5]])
+    assert np.isnan(np.asarray(simulate(states[0], ctrls[0], lengths[0], jnp.float32(0.0)))).all()
 
 
 def test_link_lengths_outside_the_interpolation_range_are_refused(env):

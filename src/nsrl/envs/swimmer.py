@@ -6,9 +6,10 @@ length as an argument: four capsules (radius 0.1, density 1000) joined by three 
 limited to ±100°, each driven by a motor of gear 150 with control in [−1, 1]; fluid density
 4000, viscosity 0.1, RK4 with a 0.01 s physics step, 4 physics steps per control step
 (0.04 s). Contacts are disabled (the original's ``collision="predefined"`` with no pairs; its
-floor plane is only drawn). It is stepped with MuJoCo MJX, so ``jit``, ``vmap`` and ``grad``
-work on it; the gradient ignores the joint-limit forces (see :func:`simulate`), which is
-exact while no joint sits at its limit.
+floor plane is only drawn). Its steps are CPU MuJoCo's, called from JAX through
+``jax.pure_callback`` so ``jit`` and ``vmap`` work on it (a batch is one multithreaded
+``mujoco.rollout`` call); ``grad`` goes through the same model in MuJoCo MJX and ignores the
+joint-limit forces (see :func:`simulate`), which is exact while no joint sits at its limit.
 
 Each control mode is a proportional controller on the joint angles: raw action ``a`` (3
 components) sets the target angles −0.4·a and the motor controls are
@@ -16,8 +17,9 @@ components) sets the target angles −0.4·a and the motor controls are
 x ≥ ``distance`` within 50 s (an "infinite" system in the authors' sense: no end transitions;
 the 50 s are the evaluation cap ``caps.max_steps``).
 
-The link length is an episode parameter (train 1.0, test 0.75). MJX has no model compiler,
-so the model is compiled by MuJoCo at the link lengths :data:`NODE_LENGTHS` and every
+The link length is an episode parameter (train 1.0, test 0.75). CPU MuJoCo compiles the
+model at each episode's length. MJX has no model compiler, so for the gradient the model is
+compiled by MuJoCo at the link lengths :data:`NODE_LENGTHS` and every
 numeric model field is interpolated in the link length by the cubic through those nodes:
 masses, inertias, positions and sizes are polynomials of degree ≤ 3 in the length, so they
 are exact at every length. The only fields that are not (``dof_invweight0`` and
@@ -31,7 +33,12 @@ torso's position and heading, θ1..θ3 the joint angles.
 
 from __future__ import annotations
 
+import contextlib
+import copy
 import functools
+import io
+import os
+import threading
 from collections.abc import Mapping
 from typing import Any
 
@@ -39,7 +46,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
+from mujoco import rollout
 
 from nsrl.envs.base import Array, Env, EnvError, EvalCaps, LearnDefaults, Params, SplitSpec
 
@@ -59,6 +66,7 @@ BACKWARD_WEIGHT = 0.1  # objective: 0.1·max(0, −vx) + 0.1·max(0, |y| − 1)
 LANE_HALF_WIDTH = 1.0
 NODE_LENGTHS = (0.5, 0.75, 1.0, 1.25)
 NQ = 6
+NU = 3
 
 X, Y = 0, 1
 JOINTS = slice(3, 6)
@@ -110,6 +118,16 @@ def swimmer_xml(link_length: float) -> str:
 """
 
 
+@functools.cache
+def _mjx() -> Any:
+    """``mujoco.mjx``, imported on first use (only the gradient needs it). Its import prints
+    a "Failed to import warp" line to stdout when the optional GPU backend is absent; that
+    line is swallowed so it does not end up in the CLI's output."""
+    with contextlib.redirect_stdout(io.StringIO()):
+        from mujoco import mjx
+    return mjx
+
+
 def mujoco_model(link_length: float) -> mujoco.MjModel:
     """The CPU ``mujoco.MjModel`` of the swimmer."""
     return mujoco.MjModel.from_xml_string(swimmer_xml(link_length))
@@ -138,6 +156,7 @@ def _node_models(dtype: str) -> tuple[Any, list[Any], list[Array | None], tuple[
     ``dtype`` keys the cache so float32 and float64 (``jax_enable_x64``) models coexist.
     """
     with jax.ensure_compile_time_eval():  # the cache may first be filled while tracing
+        mjx = _mjx()
         models = [mjx.put_model(mujoco_model(length)) for length in NODE_LENGTHS]
         flat = [jax.tree_util.tree_flatten(m) for m in models]
         treedef, leaves = flat[0][1], flat[0][0]
@@ -172,6 +191,7 @@ def _template_data(joint_limits: bool) -> Any:
 def _simulate(state: Array, ctrl: Array, length: Array, dt: Array, joint_limits: bool = True) -> Array:
     """:data:`FRAME_SKIP` physics steps of ``dt / FRAME_SKIP`` with fixed controls; without
     ``joint_limits`` the constraint solver (whose only constraints they are) is skipped."""
+    mjx = _mjx()
     model = mjx_model(length)
     options: dict[str, Any] = {"timestep": dt / FRAME_SKIP}
     if not joint_limits:
@@ -182,20 +202,101 @@ def _simulate(state: Array, ctrl: Array, length: Array, dt: Array, joint_limits:
     return jnp.concatenate([data.qpos, data.qvel])
 
 
+class _CpuStepper:
+    """Batched control steps of CPU MuJoCo (the reference implementation, in C).
+
+    One call steps a whole batch of episodes, each with its own link length and step ``dt``:
+    each distinct (length, dt) gets a copy of the model at its length (compiled once per
+    length) with ``opt.timestep = dt / FRAME_SKIP``, and ``mujoco.rollout`` runs the batch on as many
+    threads as this process may use. MuJoCo resets a diverging simulation to its initial pose
+    with a warning; such an episode, and any with non-finite inputs, is returned as NaN so the
+    executor sees the divergence instead of a teleported swimmer.
+    """
+
+    def __init__(self) -> None:
+        self._models: dict[float, list[mujoco.MjModel]] = {}
+        self._lock = threading.Lock()
+        self._threads = max(1, len(os.sched_getaffinity(0)))
+        self._data: list[mujoco.MjData] | None = None
+
+    def _slots(self, length: float, count: int) -> list[mujoco.MjModel]:
+        pool = self._models.setdefault(length, [])
+        if not pool:
+            pool.append(mujoco_model(length))
+        while len(pool) < count:
+            pool.append(copy.copy(pool[0]))
+        return pool
+
+    def __call__(self, state: np.ndarray, ctrl: np.ndarray, length: np.ndarray, dt: np.ndarray) -> np.ndarray:
+        batch = np.broadcast_shapes(state.shape[:-1], ctrl.shape[:-1], length.shape, dt.shape)
+        x = np.broadcast_to(state, batch + state.shape[-1:]).reshape(-1, 2 * NQ).astype(np.float64)
+        u = np.broadcast_to(ctrl, batch + ctrl.shape[-1:]).reshape(-1, NU).astype(np.float64)
+        lengths = np.broadcast_to(length, batch).reshape(-1).astype(np.float64)
+        steps = np.broadcast_to(dt, batch).reshape(-1).astype(np.float64) / FRAME_SKIP
+        n = x.shape[0]
+        # MuJoCo itself resets (not steps) a state beyond its 1e10 bound; such inputs are NaN here.
+        ok = ((np.abs(x) < 1e10).all(axis=1) & np.isfinite(u).all(axis=1) & np.isfinite(lengths)
+              & (steps > 0))
+        out = np.full((n, 2 * NQ), np.nan)
+        if ok.any():
+            with self._lock:
+                out[ok] = self._step(x[ok], u[ok], lengths[ok], steps[ok])
+        return out.reshape(batch + (2 * NQ,)).astype(state.dtype)
+
+    def _step(self, x: np.ndarray, u: np.ndarray, lengths: np.ndarray, steps: np.ndarray) -> np.ndarray:
+        n = x.shape[0]
+        # Episodes with the same length and step share a model (evaluation: one or two in
+        # all); each other pair takes the next copy of its length's pool.
+        shared: dict[tuple[float, float], mujoco.MjModel] = {}
+        used: dict[float, int] = {}
+        models = []
+        for length, step in zip(lengths.tolist(), steps.tolist()):
+            model = shared.get((length, step))
+            if model is None:
+                k = used.get(length, 0)
+                used[length] = k + 1
+                model = shared[(length, step)] = self._slots(length, k + 1)[k]
+                model.opt.timestep = step
+            models.append(model)
+        if self._data is None:
+            self._data = [mujoco.MjData(models[0]) for _ in range(self._threads)]
+        initial = np.concatenate([np.zeros((n, 1)), x], axis=1)  # mjSTATE_FULLPHYSICS: time, qpos, qvel
+        control = np.repeat(u[:, None, :], FRAME_SKIP, axis=1)
+        states, _ = rollout.rollout(models, self._data, initial, control, nstep=FRAME_SKIP,
+                                    persistent_pool=self._threads > 1)
+        final = states[:, -1]
+        # A reset (divergence) restarts the clock: the time after the steps must be their sum.
+        diverged = np.abs(final[:, 0] - FRAME_SKIP * steps) > 1e-9 * np.maximum(1.0, FRAME_SKIP * steps)
+        result = final[:, 1:]
+        result[diverged | ~np.isfinite(result).all(axis=1)] = np.nan
+        return result
+
+
+_cpu_step = _CpuStepper()
+
+
 @jax.custom_vjp
 def simulate(state: Array, ctrl: Array, length: Array, dt: Array) -> Array:
     """One control step of the swimmer: qpos ‖ qvel after ``dt`` with motor controls ``ctrl``.
 
-    The values are MuJoCo's, joint limits included. MJX solves the limit constraints in a
-    ``while_loop``, which reverse-mode autodiff cannot traverse, so the gradient is that of
-    the same step without the limits: exact while no joint is at its ±100° limit (then the
-    limits exert no force), an approximation while one is. ``jvp`` is not available.
+    The values are CPU MuJoCo's, joint limits included, computed on the host
+    (:class:`_CpuStepper`, through ``jax.pure_callback``; a batch under ``vmap`` is one call):
+    2.7× faster per core than MJX on this machine (``benchmarks/swimmer_step_speed.py``).
+    The gradient is MJX's (:func:`_simulate`) for the same step without the joint limits,
+    whose constraint solver runs in a ``while_loop`` that reverse-mode autodiff cannot
+    traverse: exact while no joint is at its ±100° limit (then the limits exert no force),
+    an approximation while one is. ``jvp`` is not available.
     """
-    return _simulate(state, ctrl, length, dt)
+    return _cpu_simulate(state, ctrl, length, dt)
+
+
+def _cpu_simulate(state: Array, ctrl: Array, length: Array, dt: Array) -> Array:
+    return jax.pure_callback(_cpu_step, jax.ShapeDtypeStruct(state.shape, state.dtype),
+                             state, ctrl, length, dt, vmap_method="expand_dims")
 
 
 def _simulate_fwd(state: Array, ctrl: Array, length: Array, dt: Array) -> tuple[Array, tuple[Array, ...]]:
-    return _simulate(state, ctrl, length, dt), (state, ctrl, length, dt)
+    return _cpu_simulate(state, ctrl, length, dt), (state, ctrl, length, dt)
 
 
 def _simulate_bwd(inputs: tuple[Array, ...], cotangent: Array) -> tuple[Array, ...]:
@@ -230,10 +331,11 @@ class Swimmer(Env):
     caps = EvalCaps(max_switches=1000, steps_per_mode=40, max_steps=round(DURATION / (PHYSICS_STEP * FRAME_SKIP)))
     # The gradient through 400 RK4 control steps of MJX took 3 min 51 s to compile and a tiny
     # 2-teacher budget had not finished one iteration after 11 min on one core, so the
-    # teacher is derivative-free (CEM) here, with a budget sized to a forward step of ≈ 0.17 ms
+    # teacher is derivative-free (CEM) here. Its budget was sized when the forward steps were
+    # MJX's (≈ 0.17 ms per control step and episode); CPU MuJoCo's are about 5x cheaper
     # (benchmarks/swimmer_step_speed.py).
-    # Edge pruning is off: it validates every candidate removal of up to 12 edges per round
-    # (20 episodes of 1250 MJX steps each), and had not finished after 10 min.
+    # Edge pruning is off: with MJX steps it validated every candidate removal of up to 12
+    # edges per round (20 episodes of 1250 steps each) and had not finished after 10 min.
     learn_defaults = LearnDefaults(
         num_modes=4, num_segments=20, steps_per_segment=20, guard_depth=2, time_weight=0.0,
         budget=(("num_teachers", 4), ("rho", 4), ("reference_samples", 20), ("validation_rollouts", 20),
