@@ -334,13 +334,17 @@ class Swimmer(Env):
     # teacher is derivative-free (CEM) here. Its budget was sized when the forward steps were
     # MJX's (≈ 0.17 ms per control step and episode); CPU MuJoCo's are about 5x cheaper
     # (benchmarks/swimmer_step_speed.py).
+    # CEM with 32 samples and 6 elites per generation (session 10): one iteration's teacher
+    # loss 5.96 against 6.18 with 16 / 4 and 6.89 with 8 / 3 (the earlier default), and seed
+    # 0's first student then swims every training episode to x = 8 (BENCHMARKS.md).
     # Edge pruning is off: with MJX steps it validated every candidate removal of up to 12
     # edges per round (20 episodes of 1250 steps each) and had not finished after 10 min.
     learn_defaults = LearnDefaults(
         num_modes=4, num_segments=20, steps_per_segment=20, guard_depth=2, time_weight=0.0,
         budget=(("num_teachers", 4), ("rho", 4), ("reference_samples", 20), ("validation_rollouts", 20),
                 ("max_iterations", 8), ("prune_edges", False), ("teacher.method", "cem"),
-                ("teacher.restarts", 6), ("teacher.iterations", 10)),
+                ("teacher.restarts", 6), ("teacher.iterations", 10), ("teacher.cem_population", 32),
+                ("teacher.cem_elites", 6)),
     )
 
     def sample_params(self, key: Array, split: SplitSpec = "train") -> Params:
