@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import os
 import shutil
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -82,3 +84,15 @@ def test_rollout_plot_falls_back_to_states_and_actions(capsys, tmp_path, monkeyp
 
 def test_array_valued_params_are_summarised():
     assert params_text({"d": np.float32(11.2), "floor": np.zeros(160)}) == "d = 11.200, floor = [160 values]"
+
+
+
+def test_a_reader_that_stops_early_ends_the_command_quietly(monkeypatch, capsys):
+    """``nsrl show … | head -1``: the closed pipe gives exit status 141 and no traceback."""
+    read_end, write_end = os.pipe()
+    os.close(read_end)  # the reader is gone before anything is written
+    pipe = os.fdopen(write_end, "w")
+    monkeypatch.setattr(sys, "stdout", pipe)
+    assert main(["show", CAR_POLICY]) == 141
+    pipe.close()  # flushes into /dev/null now, without a second error
+    assert capsys.readouterr().err == ""
