@@ -216,7 +216,8 @@ class _CpuStepper:
     def __init__(self) -> None:
         self._models: dict[float, list[mujoco.MjModel]] = {}
         self._lock = threading.Lock()
-        self._threads = max(1, len(os.sched_getaffinity(0)))
+        usable = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else range(os.cpu_count() or 1)
+        self._threads = max(1, len(usable))  # the cores this process may use (taskset pins it)
         self._data: list[mujoco.MjData] | None = None
 
     def _slots(self, length: float, count: int) -> list[mujoco.MjModel]:
