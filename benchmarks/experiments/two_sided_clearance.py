@@ -20,7 +20,7 @@ for path in sys.argv[1:]:
     mach = orig
     for c in ch0:
         g = mach.guard(c.source, c.target)
-        mach = replace(mach, transitions=tuple(t if (t.source, t.target) != (c.source, c.target) else replace(t, guard=replace(g, threshold=c.closest_safe + 0.1)) for t in mach.transitions))
+        mach = mach.replace_guard(c.source, c.target, replace(g, threshold=c.closest_safe + 0.1))
     def ev(mm, split):
         o = jax.tree_util.tree_map(np.asarray, evaluate_outcomes(env, mm, split, 1000, seed=1))
         return o.success.mean(), (o.safety > 0).mean()

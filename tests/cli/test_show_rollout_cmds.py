@@ -86,7 +86,6 @@ def test_array_valued_params_are_summarised():
     assert params_text({"d": np.float32(11.2), "floor": np.zeros(160)}) == "d = 11.200, floor = [160 values]"
 
 
-
 def test_a_reader_that_stops_early_ends_the_command_quietly(monkeypatch, capsys):
     """``nsrl show … | head -1``: the closed pipe gives exit status 141 and no traceback."""
     read_end, write_end = os.pipe()

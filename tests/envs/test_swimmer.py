@@ -153,7 +153,10 @@ def test_each_episode_keeps_its_length_and_dt_and_divergence_is_nan():
     out = np.asarray(jax.vmap(simulate)(broken, ctrls, lengths, dts))
     assert np.isnan(out[1]).all() and np.isnan(out[3]).all()
     np.testing.assert_array_equal(out[[0, 2, 4, 5]], batch[[0, 2, 4, 5]])
-    assert np.isnan(np.asarray(simulate(states[0], ctrls[0], lengths[0], jnp.float32(0.0)))).all()
+    assert np.isnan(np.asarray(simulate(states[0], ctrls[0], lengths[0], jnp.float32(-0.01)))).all()
+    # A zero step lets no time pass (MJX's behaviour), rather than failing the episode.
+    np.testing.assert_array_equal(np.asarray(simulate(states[0], ctrls[0], lengths[0], jnp.float32(0.0))),
+                                  np.asarray(states[0]))
 
 
 def test_link_lengths_outside_the_interpolation_range_are_refused(env):

@@ -209,8 +209,9 @@ class _CpuStepper:
     each distinct (length, dt) gets a copy of the model at its length (compiled once per
     length) with ``opt.timestep = dt / FRAME_SKIP``, and ``mujoco.rollout`` runs the batch on as many
     threads as this process may use. MuJoCo resets a diverging simulation to its initial pose
-    with a warning; such an episode, and any with non-finite inputs, is returned as NaN so the
-    executor sees the divergence instead of a teleported swimmer.
+    with a warning; such an episode, and any with non-finite inputs or a negative ``dt``, is
+    returned as NaN so the executor sees the divergence instead of a teleported swimmer. A
+    zero ``dt`` returns the state unchanged, as MJX does.
     """
 
     def __init__(self) -> None:
@@ -236,9 +237,12 @@ class _CpuStepper:
         steps = np.broadcast_to(dt, batch).reshape(-1).astype(np.float64) / FRAME_SKIP
         n = x.shape[0]
         # MuJoCo itself resets (not steps) a state beyond its 1e10 bound; such inputs are NaN here.
-        ok = ((np.abs(x) < 1e10).all(axis=1) & np.isfinite(u).all(axis=1) & np.isfinite(lengths)
-              & (steps > 0))
+        valid = ((np.abs(x) < 1e10).all(axis=1) & np.isfinite(u).all(axis=1) & np.isfinite(lengths)
+                 & (steps >= 0))
+        ok = valid & (steps > 0)
         out = np.full((n, 2 * NQ), np.nan)
+        still = valid & (steps == 0)  # a zero step (a plan's sigmoid underflowing) lets no time pass
+        out[still] = x[still]
         if ok.any():
             with self._lock:
                 out[ok] = self._step(x[ok], u[ok], lengths[ok], steps[ok])
@@ -282,7 +286,8 @@ def simulate(state: Array, ctrl: Array, length: Array, dt: Array) -> Array:
 
     The values are CPU MuJoCo's, joint limits included, computed on the host
     (:class:`_CpuStepper`, through ``jax.pure_callback``; a batch under ``vmap`` is one call):
-    2.7× faster per core than MJX on this machine (``benchmarks/swimmer_step_speed.py``).
+    2.1× to 3.6× faster per core than MJX on this machine at batches of 64 to 256
+    (``benchmarks/swimmer_step_speed.py``).
     The gradient is MJX's (:func:`_simulate`) for the same step without the joint limits,
     whose constraint solver runs in a ``while_loop`` that reverse-mode autodiff cannot
     traverse: exact while no joint is at its ±100° limit (then the limits exert no force),
