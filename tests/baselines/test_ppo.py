@@ -41,6 +41,17 @@ def test_train_save_load_evaluate(tmp_path, algo: str, env_name: str) -> None:
     assert action.shape[0] == 3
 
 
+def test_training_leaves_nothing_in_the_temp_directory(tmp_path, monkeypatch) -> None:
+    import tempfile
+
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))
+    ppo.train("ppo", "car", ppo.sample_config(np.random.default_rng(0), "ppo"), 64, seed=0)
+    # (torch may keep its own fixed cache directory there; that is not per run)
+    assert [p.name for p in scratch.iterdir() if p.name.startswith("SB3-")] == []
+
+
 def test_budget_parsing() -> None:
     assert ppo.parse_budget("smoke").timesteps == 512
     b = ppo.parse_budget("timesteps=2e4,configs=3")

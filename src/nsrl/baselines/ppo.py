@@ -201,6 +201,11 @@ def train(algo: str, env_name: str, config: Mapping[str, Any], timesteps: int, s
         kwargs["policy_kwargs"] = {"lstm_hidden_size": 128, "n_lstm_layers": 1}
         policy = "MlpLstmPolicy"
     model = cls(policy, env, **kwargs)
+    # A logger with no outputs: without one, stable-baselines3 makes an empty SB3-<date>
+    # directory in the system temp directory on every learn() call.
+    from stable_baselines3.common.logger import Logger
+
+    model.set_logger(Logger(folder=None, output_formats=[]))
     model.learn(total_timesteps=int(timesteps))
     if path is not None:
         Path(path).parent.mkdir(parents=True, exist_ok=True)
