@@ -1,8 +1,9 @@
 """Adaptive teaching with some of the benchmark's default settings replaced.
 
 Usage: python benchmarks/experiments/fit_with_settings.py ENV SEED OUT_POLICY [FIELD=VALUE ...]
-FIELD is an :class:`nsrl.learn.adaptive.AdaptiveConfig` field, e.g. ``guard_atoms=1`` for the
-authors' depth-1 guards on the mountain car (BENCHMARKS.md, issue 4, session 11). Prints train
+FIELD is an :class:`nsrl.learn.adaptive.AdaptiveConfig` field, or GROUP.FIELD of its
+``student`` or ``teacher`` settings: e.g. ``guard_atoms=1`` for the authors' depth-1 guards
+on the mountain car, ``student.refit_thresholds=True`` for refitted guard thresholds (BENCHMARKS.md, issue 4, session 11). Prints train
 and test success over 1000 rollouts each.
 """
 
@@ -25,7 +26,12 @@ def main(argv: list[str]) -> None:
         name, _, value = item.partition("=")
         overrides[name] = ast.literal_eval(value)
     env = make(env_name)
-    config = replace(AdaptiveConfig.for_env(env), **overrides)
+    config = AdaptiveConfig.for_env(env)
+    nested = {k: v for k, v in overrides.items() if "." in k}
+    config = replace(config, **{k: v for k, v in overrides.items() if "." not in k})
+    for name, value in nested.items():  # e.g. student.refit_thresholds=True
+        group, _, field_name = name.partition(".")
+        config = replace(config, **{group: replace(getattr(config, group), **{field_name: value})})
     start = time.perf_counter()
     result = AdaptiveTeaching(config).fit(env, seed=int(seed))
     seconds = time.perf_counter() - start
