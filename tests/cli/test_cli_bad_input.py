@@ -128,3 +128,17 @@ def test_train_clearance_margin_must_be_a_non_negative_number_or_off(capfd, tmp_
     assert exit_info.value.code == 2
     lines = captured.err.strip().splitlines()
     assert len(lines) == 1 and expected in lines[0], captured.err
+
+
+@pytest.mark.parametrize("flag,value,expected", [
+    ("--modes", "0", "--modes must be positive, got 0"),
+    ("--guard-depth", "-1", "--guard-depth must be positive, got -1"),
+    ("--segments", "0", "--segments must be positive, got 0"),
+    ("--steps-per-segment", "0", "--steps-per-segment must be positive, got 0"),
+    ("--time-weight", "-0.1", "--time-weight must be a non-negative number, got -0.1"),
+    ("--time-weight", "nan", "--time-weight must be a non-negative number, got nan"),
+])
+def test_train_policy_class_flags_are_validated(capfd, tmp_path, flag, value, expected):
+    assert main(["train", "pendulum", "--out", str(tmp_path), flag, value]) == 2
+    err = capfd.readouterr().err
+    assert expected in err and "Traceback" not in err and len(err.strip().splitlines()) == 1

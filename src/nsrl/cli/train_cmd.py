@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
+import math
 import platform
 import shlex
 import sys
@@ -37,6 +38,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True, help="output directory (policy.json, eval.json, plots, checkpoint)")
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
+    policy = p.add_argument_group("policy class and teacher plans (default: the benchmark's, reference §3.9; "
+                                  "policy.json's provenance records the values used)")
+    policy.add_argument("--modes", type=int, default=None, metavar="K", help="number of modes")
+    policy.add_argument("--guard-depth", type=int, default=None, metavar="D",
+                        help="atoms per switching condition (the Boolean tree depth)")
+    policy.add_argument("--segments", type=int, default=None, metavar="N", help="segments per teacher plan")
+    policy.add_argument("--steps-per-segment", type=int, default=None, metavar="N",
+                        help="control steps per plan segment at the longest step")
+    policy.add_argument("--time-weight", type=float, default=None, metavar="W",
+                        help="weight of the episode time in the teacher's objective (thesis eq. 5.9)")
     p.add_argument("--max-iterations", type=int, default=None, help="teacher–student iterations (default 20)")
     p.add_argument("--teachers", type=int, default=None, help="training initial states per iteration (default 10)")
     p.add_argument("--teacher-restarts", type=int, default=None,
@@ -77,6 +88,16 @@ def _margin(text: str) -> float | str:
 def config_from_args(args: argparse.Namespace, env: Env) -> AdaptiveConfig:
     """The benchmark's default configuration (:meth:`AdaptiveConfig.for_env`) with the flags applied."""
     cfg = AdaptiveConfig.for_env(env)
+    shape = {"--modes": args.modes, "--guard-depth": args.guard_depth, "--segments": args.segments,
+             "--steps-per-segment": args.steps_per_segment}
+    for flag, value in shape.items():
+        if value is not None and value < 1:
+            raise UserInputError(f"{flag} must be positive, got {value}")
+    if args.time_weight is not None and not (math.isfinite(args.time_weight) and args.time_weight >= 0):
+        raise UserInputError(f"--time-weight must be a non-negative number, got {args.time_weight}")
+    cfg = replace(cfg, **{k: v for k, v in {
+        "num_modes": args.modes, "guard_atoms": args.guard_depth, "segments": args.segments,
+        "steps_per_segment": args.steps_per_segment, "time_weight": args.time_weight}.items() if v is not None})
     if args.max_iterations is not None:
         cfg = replace(cfg, max_iterations=args.max_iterations)
     if args.teachers is not None:
