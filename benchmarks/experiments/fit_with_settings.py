@@ -3,20 +3,20 @@
 Usage: python benchmarks/experiments/fit_with_settings.py ENV SEED OUT_POLICY [FIELD=VALUE ...]
 FIELD is an :class:`nsrl.learn.adaptive.AdaptiveConfig` field, or GROUP.FIELD of its
 ``student`` or ``teacher`` settings: e.g. ``guard_atoms=1`` for the authors' depth-1 guards
-on the mountain car, ``student.refit_thresholds=True`` for refitted guard thresholds (BENCHMARKS.md, issue 4, session 11). Prints train
-and test success over 1000 rollouts each.
+on the mountain car (BENCHMARKS.md, issue 4, session 11), or ``student.late_cost=2.0`` to
+price late switches double. Prints train and test success over 1000 rollouts each.
 """
 
 from __future__ import annotations
 
 import ast
 import sys
-import time
 from dataclasses import replace
 
+from fit_report import fit_and_report
+
 from nsrl.envs import make
-from nsrl.evaluation import evaluate
-from nsrl.learn.adaptive import AdaptiveConfig, AdaptiveTeaching
+from nsrl.learn.adaptive import AdaptiveConfig
 
 
 def main(argv: list[str]) -> None:
@@ -29,18 +29,10 @@ def main(argv: list[str]) -> None:
     config = AdaptiveConfig.for_env(env)
     nested = {k: v for k, v in overrides.items() if "." in k}
     config = replace(config, **{k: v for k, v in overrides.items() if "." not in k})
-    for name, value in nested.items():  # e.g. student.refit_thresholds=True
+    for name, value in nested.items():  # e.g. student.late_cost=2.0
         group, _, field_name = name.partition(".")
         config = replace(config, **{group: replace(getattr(config, group), **{field_name: value})})
-    start = time.perf_counter()
-    result = AdaptiveTeaching(config).fit(env, seed=int(seed))
-    seconds = time.perf_counter() - start
-    result.machine.save(out)
-    train = evaluate(env, result.machine, "train", 1000)
-    test = evaluate(env, result.machine, "test", 1000)
-    print(f"{env_name} seed {seed} {overrides}: train {train.success:.3f}, test {test.success:.3f} "
-          f"(mode entries {test.mean_switches:.1f}); learned in {seconds:.1f} s, "
-          f"{len(result.history)} iterations; wrote {out}")
+    fit_and_report(env_name, int(seed), out, config, str(overrides))
 
 
 if __name__ == "__main__":

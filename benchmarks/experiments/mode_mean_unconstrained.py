@@ -15,14 +15,11 @@ python benchmarks/experiments/mode_mean_unconstrained.py bench ARGS... runs
 from __future__ import annotations
 
 import sys
-import time
 
 import numpy as np
+from fit_report import fit_and_report
 
-from nsrl.envs import make
-from nsrl.evaluation import evaluate
 from nsrl.learn import em
-from nsrl.learn.adaptive import AdaptiveConfig, AdaptiveTeaching
 from nsrl.learn.loopfree import ACTION_LIMIT
 
 _m_step = em.m_step
@@ -49,16 +46,7 @@ def main(argv: list[str]) -> None:
 
         raise SystemExit(cli_main(["bench", "control", *argv[1:]]))
     env_name, seed, out = argv
-    env = make(env_name)
-    start = time.perf_counter()
-    result = AdaptiveTeaching(AdaptiveConfig.for_env(env)).fit(env, seed=int(seed))
-    seconds = time.perf_counter() - start
-    result.machine.save(out)
-    train = evaluate(env, result.machine, "train", 1000)
-    test = evaluate(env, result.machine, "test", 1000)
-    print(f"{env_name} seed {seed}: train {train.success:.3f}, test {test.success:.3f} "
-          f"(mode entries {test.mean_switches:.1f}); learned in {seconds:.1f} s, "
-          f"{len(result.history)} iterations; wrote {out}")
+    fit_and_report(env_name, int(seed), out)
 
 
 if __name__ == "__main__":

@@ -20,15 +20,12 @@ Usage: python benchmarks/experiments/refit_guard_thresholds.py ENV SEED OUT_POLI
 from __future__ import annotations
 
 import sys
-import time
 from collections.abc import Callable
 
 import numpy as np
+from fit_report import fit_and_report
 
-from nsrl.envs import make
-from nsrl.evaluation import evaluate
 from nsrl.learn import guards, student
-from nsrl.learn.adaptive import AdaptiveConfig, AdaptiveTeaching
 from nsrl.learn.guards import Atom, EdgeFit, PathGuard
 
 QUANTILES = 33
@@ -131,16 +128,7 @@ def main(argv: list[str]) -> None:
         return
     env_name, seed, out = argv
     student.fit_transition = fit_transition_refitted  # fit_student looks the name up in its module
-    env = make(env_name)
-    start = time.perf_counter()
-    result = AdaptiveTeaching(AdaptiveConfig.for_env(env)).fit(env, seed=int(seed))
-    seconds = time.perf_counter() - start
-    result.machine.save(out)
-    train = evaluate(env, result.machine, "train", 1000)
-    test = evaluate(env, result.machine, "test", 1000)
-    print(f"{env_name} seed {seed}: train {train.success:.3f}, test {test.success:.3f} "
-          f"(mode entries {test.mean_switches:.1f}); learned in {seconds:.1f} s, "
-          f"{len(result.history)} iterations; wrote {out}")
+    fit_and_report(env_name, int(seed), out)
 
 
 if __name__ == "__main__":
