@@ -15,7 +15,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("policy", help="policy JSON file")
     add_env_args(p)
     p.add_argument("--rollouts", type=int, default=1000, help="number of rollouts (default: %(default)s)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of the episode draw (default: %(default)s; the eval.json of `nsrl train` "
+                        "and `nsrl bench control` use 1)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=run)
 
