@@ -87,15 +87,13 @@ def fit_transition_refitted(window, valid, steps, pos_w, neg_w, max_atoms, exten
         np.round(np.quantile(window[..., f][valid], np.linspace(0, 1, QUANTILES)), 6)]))
         for f in range(window.shape[-1])]
 
+    last = (steps - 1)[:, None]
+
     def timing(vals: np.ndarray) -> np.ndarray:
-        fire = (vals >= 0.0) & valid[None]
-        any_fire, first, last = fire.any(-1), np.argmax(fire, -1), (steps - 1)[None]
-        offset = np.abs(first - last)
-        early, late = any_fire & (first < last), any_fire & (first > last)
-        pos_cost = (np.where(early, offset, 0) + late_cost * np.where(late, offset, 0)
-                    + late_cost * np.where(~any_fire, extension + 1, 0))
-        neg_cost = np.where(early, offset, 0) + (any_fire & (first == last))
-        return pos_cost @ pos_w + neg_cost @ neg_w
+        """The library's cost (eq. 5.13) without its centring term."""
+        at_switch = np.take_along_axis(vals, np.broadcast_to(last, vals.shape[:2] + (1,)), axis=-1)[..., 0]
+        centring = np.abs(np.where(np.isfinite(at_switch), at_switch, 0.0)) @ pos_w
+        return guards._timing_cost(vals, valid, steps, pos_w, neg_w, extension, late_cost) - centring
 
     guard = refit(fit.guard, window, valid, candidates, timing)
     values = guard.values(x_switch)

@@ -88,9 +88,11 @@ def _margin(text: str) -> float | str:
 def config_from_args(args: argparse.Namespace, env: Env) -> AdaptiveConfig:
     """The benchmark's default configuration (:meth:`AdaptiveConfig.for_env`) with the flags applied."""
     cfg = AdaptiveConfig.for_env(env)
-    shape = {"--modes": args.modes, "--guard-depth": args.guard_depth, "--segments": args.segments,
-             "--steps-per-segment": args.steps_per_segment}
-    for flag, value in shape.items():
+    positive = {"--modes": args.modes, "--guard-depth": args.guard_depth, "--segments": args.segments,
+                "--steps-per-segment": args.steps_per_segment, "--reference-samples": args.reference_samples,
+                "--rho": args.rho, "--validation-rollouts": args.validation_rollouts,
+                "--teacher-restarts": args.teacher_restarts, "--teacher-steps": args.teacher_steps}
+    for flag, value in positive.items():
         if value is not None and value < 1:
             raise UserInputError(f"{flag} must be positive, got {value}")
     if args.time_weight is not None and not (math.isfinite(args.time_weight) and args.time_weight >= 0):
@@ -110,12 +112,6 @@ def config_from_args(args: argparse.Namespace, env: Env) -> AdaptiveConfig:
     sizes = {"reference_samples": args.reference_samples, "rho": args.rho,
              "validation_rollouts": args.validation_rollouts}
     teacher = {"restarts": args.teacher_restarts, "iterations": args.teacher_steps, "method": args.teacher_method}
-    flags = {"--reference-samples": args.reference_samples, "--rho": args.rho,
-             "--validation-rollouts": args.validation_rollouts, "--teacher-restarts": args.teacher_restarts,
-             "--teacher-steps": args.teacher_steps}
-    for flag, value in flags.items():
-        if value is not None and value < 1:
-            raise UserInputError(f"{flag} must be positive, got {value}")
     cfg = replace(cfg, **{k: v for k, v in sizes.items() if v is not None})
     cfg = replace(cfg, teacher=replace(cfg.teacher, **{k: v for k, v in teacher.items() if v is not None}))
     if cfg.teacher.restarts <= cfg.rho + 1:
