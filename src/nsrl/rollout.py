@@ -84,17 +84,45 @@ def evaluate_batch(env: Env, machine: MachineArrays, params: Params, init_states
     Time advances in scanned chunks of ``chunk`` steps inside a while loop that exits as soon
     as all rollouts have ended, so long caps cost nothing unless they are used.
     """
+    final, _ = _run_batch(env, machine, params, init_states, caps, chunk, with_objective=False)
+    return jax.vmap(lambda p, c: _outcome(env, p, c))(params, final)
+
+
+@partial(jax.jit, static_argnames=("env", "caps", "chunk"))
+def task_losses(env: Env, machine: MachineArrays, params: Params, init_states: jax.Array, caps: EvalCaps,
+                time_weight: float | jax.Array, chunk: int = 200) -> tuple[RolloutOutcome, jax.Array]:
+    """Outcomes and closed-loop task losses of one rollout per (params, initial state) pair.
+
+    The loss is the teacher's (thesis eq. 5.9, :meth:`nsrl.learn.loopfree.PlanCost.task_loss`)
+    measured on the policy's own rollout: summed safety error + final goal error +
+    ``time_weight`` · episode time + the environment's summed per-step objective.
+    """
+    final, objective = _run_batch(env, machine, params, init_states, caps, chunk, with_objective=True)
+    outcome = jax.vmap(lambda p, c: _outcome(env, p, c))(params, final)
+    loss = outcome.safety + outcome.goal + time_weight * final.steps * env.dt + objective
+    return outcome, loss
+
+
+def _run_batch(env: Env, machine: MachineArrays, params: Params, init_states: jax.Array, caps: EvalCaps,
+               chunk: int, with_objective: bool) -> tuple[RolloutCarry, jax.Array]:
+    """Step every rollout until all are done; also sum ``env.objective`` over the steps taken."""
     batch = init_states.shape[0]
     policy0 = jax.vmap(lambda _: initial_carry(machine))(jnp.arange(batch))
     carry0 = RolloutCarry(init_states, policy0, jnp.zeros(batch, init_states.dtype),
                           jnp.zeros(batch, jnp.int32), jnp.zeros(batch, bool))
-    step = jax.vmap(lambda p, c: _closed_loop_step(env, machine, p, caps, c)[0])
 
-    def run_chunk(carry: RolloutCarry) -> RolloutCarry:
-        return jax.lax.scan(lambda c, _: (step(params, c), None), carry, None, length=chunk)[0]
+    def step(p: Params, c: RolloutCarry, objective: jax.Array) -> tuple[RolloutCarry, jax.Array]:
+        new = _closed_loop_step(env, machine, p, caps, c)[0]
+        if with_objective:
+            acted = new.steps > c.steps
+            objective = objective + jnp.where(acted, env.objective(new.state, p), 0.0)
+        return new, objective
 
-    final = jax.lax.while_loop(lambda c: ~jnp.all(c.done), run_chunk, carry0)
-    return jax.vmap(lambda p, c: _outcome(env, p, c))(params, final)
+    def run_chunk(loop: tuple[RolloutCarry, jax.Array]) -> tuple[RolloutCarry, jax.Array]:
+        return jax.lax.scan(lambda c, _: (jax.vmap(step)(params, *c), None), loop, None, length=chunk)[0]
+
+    return jax.lax.while_loop(lambda loop: ~jnp.all(loop[0].done), run_chunk,
+                              (carry0, jnp.zeros(batch, init_states.dtype)))
 
 
 class Trajectory(NamedTuple):

@@ -20,7 +20,7 @@ from nsrl.programs.statemachine import StateMachine
 
 TINY = ["--max-iterations", "1", "--teachers", "2", "--teacher-restarts", "4", "--teacher-steps", "2",
         "--reference-samples", "4", "--rho", "2", "--validation-rollouts", "4", "--eval-rollouts", "4",
-        "--no-plots", "--quiet"]
+        "--refine-generations", "0", "--no-plots", "--quiet"]  # refinement: tests/cli/test_train_cmd.py
 
 
 # Each run is dominated by compiling the teacher for that benchmark. Measured one at a time on

@@ -137,6 +137,7 @@ def test_train_clearance_margin_must_be_a_non_negative_number_or_off(capfd, tmp_
     ("--steps-per-segment", "0", "--steps-per-segment must be positive, got 0"),
     ("--time-weight", "-0.1", "--time-weight must be a non-negative number, got -0.1"),
     ("--time-weight", "nan", "--time-weight must be a non-negative number, got nan"),
+    ("--refine-generations", "-1", "--refine-generations must be 0 or more, got -1"),
 ])
 def test_train_policy_class_flags_are_validated(capfd, tmp_path, flag, value, expected):
     assert main(["train", "pendulum", "--out", str(tmp_path), flag, value]) == 2

@@ -22,3 +22,29 @@ def test_policy_class_flags_replace_the_benchmark_defaults():
     assert (cfg.num_modes, cfg.guard_atoms, cfg.segments, cfg.steps_per_segment, cfg.time_weight) == (3, 1, 4, 25, 0.0)
     # the student fits what the run was configured with
     assert (cfg.student.num_modes, cfg.student.guard_atoms) == (3, 1)
+
+
+def test_refine_generations_flag_sets_the_refinement():
+    assert _config("acrobot", "--out", "unused").refine.generations == 15
+    assert _config("acrobot", "--out", "unused", "--refine-generations", "0").refine.generations == 0
+    assert _config("swimmer", "--out", "unused", "--refine-generations", "3").refine.generations == 3
+
+
+def test_a_refined_run_reports_the_refinement(tmp_path):
+    """One refinement generation after a one-iteration run: eval.json and the policy's
+    provenance say what it did, and a kept refinement lowered the validation loss."""
+    import json
+
+    from nsrl.cli import main
+    from nsrl.programs.statemachine import StateMachine
+
+    tiny = ["--max-iterations", "1", "--teachers", "2", "--teacher-restarts", "4", "--teacher-steps", "2",
+            "--reference-samples", "4", "--rho", "2", "--validation-rollouts", "8", "--eval-rollouts", "4",
+            "--no-plots", "--quiet"]
+    assert main(["train", "mountain_car", "--out", str(tmp_path), *tiny, "--refine-generations", "1"]) == 0
+    report = json.loads((tmp_path / "eval.json").read_text())["refinement"]
+    assert report["generations"] == 1 and report["accepted"] in (True, False)
+    assert report["accepted"] == (report["loss_after"] < report["loss_before"])
+    provenance = StateMachine.load(tmp_path / "policy.json").provenance
+    assert provenance["refinement"] == report
+    assert provenance["config"]["refine"]["generations"] == 1

@@ -102,6 +102,7 @@ def learn(env: Env, seed: int, run_dir: Path, cfg: AdaptiveConfig, budget: str) 
         "best_iteration": result.best_iteration,
         "config": json.loads(json.dumps(cfg.resolved(env).to_dict())),
         "tightened_guards": [asdict(g) for g in result.tightened],
+        "refinement": result.refinement_summary(),
     }
     m = result.machine
     machine = StateMachine(m.modes, m.transitions, m.feature_names, m.action_names, env.name, provenance)
@@ -111,6 +112,7 @@ def learn(env: Env, seed: int, run_dir: Path, cfg: AdaptiveConfig, budget: str) 
               "learn_seconds_before_resume": result.seconds_before_resume,
               "iterations": len(result.history), "best_iteration": result.best_iteration,
               "seconds": result.seconds, "tightened_guards": [asdict(g) for g in result.tightened],
+              "refinement": result.refinement_summary(),
               "history": [asdict(r) for r in result.history]}
     (run_dir / "learn.json").write_text(json.dumps(record, indent=2) + "\n")
     return record

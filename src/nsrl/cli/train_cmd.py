@@ -67,6 +67,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--clearance-margin", type=_margin, default=None, metavar="M",
                    help="after learning, guards on obstacle clearances (the car's d1, d2) move to the closest "
                         "approach training shows safe plus M (default 0.1); 'off' keeps EM's thresholds")
+    p.add_argument("--refine-generations", type=int, default=None, metavar="G",
+                   help="after learning, CEM generations that search the student's mode actions and thresholds "
+                        "on its own closed-loop task loss over training episodes; kept only if better on the "
+                        "validation episodes (default: the benchmark's, 15; 0 for the swimmer; 0 turns it off)")
     p.add_argument("--eval-rollouts", type=int, default=1000, help="rollouts per split in eval.json")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -108,6 +112,10 @@ def config_from_args(args: argparse.Namespace, env: Env) -> AdaptiveConfig:
         cfg = replace(cfg, adapt=False)
     if args.clearance_margin is not None:
         cfg = replace(cfg, clearance_margin=None if args.clearance_margin == "off" else args.clearance_margin)
+    if args.refine_generations is not None:
+        if args.refine_generations < 0:
+            raise UserInputError(f"--refine-generations must be 0 or more, got {args.refine_generations}")
+        cfg = replace(cfg, refine=replace(cfg.refine, generations=args.refine_generations))
     # Budget flags (small values make quick smoke runs).
     sizes = {"reference_samples": args.reference_samples, "rho": args.rho,
              "validation_rollouts": args.validation_rollouts}
@@ -144,7 +152,12 @@ def run(args: argparse.Namespace) -> int:
               "learn_seconds_before_resume": result.seconds_before_resume,
               "iterations": len(result.history), "best_iteration": result.best_iteration,
               "seconds": result.seconds, "tightened_guards": [asdict(g) for g in result.tightened],
+              "refinement": result.refinement_summary(),
               "history": [asdict(r) for r in result.history]}
+    if result.refinement is not None:
+        r = result.refinement
+        print(f"refinement {'kept' if r.accepted else 'not kept'}: validation loss {r.loss_before:.4f} -> "
+              f"{r.loss_after:.4f}, success {r.success_before:.3f} -> {r.success_after:.3f}")
     for guard in result.tightened:
         print(f"clearance tightened {guard.describe()}")
     t0 = time.perf_counter()
@@ -156,7 +169,8 @@ def run(args: argparse.Namespace) -> int:
     (out / "eval.json").write_text(json.dumps(report, indent=2) + "\n")
     print(f"learned in {learn_seconds:.1f} s over {len(result.history)} iterations "
           f"(teacher {result.seconds['teacher']:.1f} s, student {result.seconds['student']:.1f} s, "
-          f"validation {result.seconds['validation']:.1f} s, tightening {result.seconds['tightening']:.1f} s"
+          f"validation {result.seconds['validation']:.1f} s, refinement {result.seconds['refinement']:.1f} s, "
+          f"tightening {result.seconds['tightening']:.1f} s"
           + (f"; {result.seconds_before_resume:.1f} s of it before the resume" if args.resume else "")
           + f"); wrote {out / 'policy.json'}, {out / 'eval.json'}")
     if not args.no_plots:
@@ -196,6 +210,7 @@ def _provenance(args: argparse.Namespace, cfg: AdaptiveConfig, env: Env, result:
         "best_iteration": result.best_iteration,
         "config": json.loads(json.dumps(cfg.resolved(env).to_dict())),
         "tightened_guards": [asdict(g) for g in result.tightened],
+        "refinement": result.refinement_summary(),
     }
 
 

@@ -345,12 +345,14 @@ class Swimmer(Env):
     # 0's first student then swims every training episode to x = 8 (BENCHMARKS.md).
     # Edge pruning is off: with MJX steps it validated every candidate removal of up to 12
     # edges per round (20 episodes of 1250 steps each) and had not finished after 10 min.
+    # Student refinement is off: its default search scores 480 candidates on 200 training
+    # episodes of 1250 steps, about 16 s each here, two hours in all.
     learn_defaults = LearnDefaults(
         num_modes=4, num_segments=20, steps_per_segment=20, guard_depth=2, time_weight=0.0,
         budget=(("num_teachers", 4), ("rho", 4), ("reference_samples", 20), ("validation_rollouts", 20),
                 ("max_iterations", 8), ("prune_edges", False), ("teacher.method", "cem"),
                 ("teacher.restarts", 6), ("teacher.iterations", 10), ("teacher.cem_population", 32),
-                ("teacher.cem_elites", 6)),
+                ("teacher.cem_elites", 6), ("refine.generations", 0)),
     )
 
     def sample_params(self, key: Array, split: SplitSpec = "train") -> Params:

@@ -45,6 +45,7 @@ from nsrl.learn.clearance import TightenedGuard, tighten_clearance_guards
 from nsrl.learn.em import ModeGaussians
 from nsrl.learn.loopfree import Plan, plan_actions, plan_from_segments, replay_plan
 from nsrl.learn.references import sample_references
+from nsrl.learn.refine import RefineConfig, RefineResult, refine_machine
 from nsrl.learn.segments import SegmentData, collect_segments
 from nsrl.learn.student import Student, StudentConfig, candidate_inits, fit_student, prune_unreachable
 from nsrl.learn.teacher import TeacherConfig, empty_references, optimize_teachers, random_plans
@@ -53,6 +54,8 @@ from nsrl.programs.statemachine import END, START, StateMachine
 from nsrl.rollout import evaluate_batch
 
 CHECKPOINT_VERSION = 1
+#: CEM generations of the student refinement by default (BENCHMARKS.md, issue 4, session 12)
+DEFAULT_REFINE_GENERATIONS = 15
 MIN_MODE_STEPS = 3.0  #: mean control steps per mode entry below which a student chatters
 
 
@@ -92,21 +95,27 @@ class AdaptiveConfig:
     clearance_margin: float | None = 0.1
     teacher: TeacherConfig = field(default_factory=TeacherConfig)
     student: StudentConfig = field(default_factory=StudentConfig)
+    #: after the loop (before clearance tightening), the kept student's mode actions and
+    #: thresholds are searched on its own closed-loop task loss (:mod:`nsrl.learn.refine`).
+    #: Off here (``generations=0``); :meth:`for_env`, the configuration of ``nsrl train``,
+    #: turns it on. A post-processing step, so a checkpoint resumes under any value.
+    refine: RefineConfig = field(default_factory=RefineConfig)
 
     @classmethod
     def for_env(cls, env: Env) -> "AdaptiveConfig":
-        """The default configuration of ``nsrl train`` for ``env``: the library's defaults with
-        the benchmark's own budget settings (``LearnDefaults.budget``) in place."""
-        top: dict[str, Any] = {}
-        teacher: dict[str, Any] = {}
+        """The default configuration of ``nsrl train`` for ``env``: the library's defaults,
+        student refinement on (:data:`DEFAULT_REFINE_GENERATIONS`), and the benchmark's own
+        budget settings (``LearnDefaults.budget``) in place."""
+        groups: dict[str, dict[str, Any]] = {"": {}, "teacher": {}, "refine": {}}
+        kinds = {"": cls, "teacher": TeacherConfig, "refine": RefineConfig}
         for name, value in env.learn_defaults.budget:
             group, _, field_name = name.rpartition(".")
-            target = teacher if group == "teacher" else top
-            if group not in ("", "teacher") or field_name not in {f.name for f in fields(
-                    TeacherConfig if group == "teacher" else cls)}:
+            if group not in groups or field_name not in {f.name for f in fields(kinds[group])}:
                 raise ValueError(f"{env.name}: unknown budget setting {name!r}")
-            target[field_name] = value
-        return replace(cls(**top), teacher=replace(TeacherConfig(), **teacher))
+            groups[group][field_name] = value
+        base = replace(cls(**groups[""]), refine=RefineConfig(generations=DEFAULT_REFINE_GENERATIONS))
+        return replace(base, teacher=replace(base.teacher, **groups["teacher"]),
+                       refine=replace(base.refine, **groups["refine"]))
 
     def resolved(self, env: Env) -> "AdaptiveConfig":
         d = env.learn_defaults
@@ -150,7 +159,7 @@ class IterationRecord:
 
 @dataclass
 class FitResult:
-    machine: StateMachine  # the best deterministic student, unreachable modes pruned, clearances tightened
+    machine: StateMachine  # the best deterministic student, unreachable modes pruned, refined, clearances tightened
     history: list[IterationRecord]
     best_iteration: int
     # What the student saw in its last iteration, for plots like thesis Figure 5-4.
@@ -161,6 +170,15 @@ class FitResult:
     #: the guards that clearance tightening moved, with EM's thresholds
     tightened: tuple[TightenedGuard, ...] = ()
     seconds_tightening: float = 0.0
+    #: what student refinement did (``None``: it was off)
+    refinement: RefineResult | None = None
+    seconds_refinement: float = 0.0
+
+    def refinement_summary(self) -> dict[str, Any] | None:
+        """What student refinement did, without the machine (``None``: it was off)."""
+        if self.refinement is None:
+            return None
+        return {f.name: getattr(self.refinement, f.name) for f in fields(self.refinement) if f.name != "machine"}
 
     @property
     def seconds(self) -> dict[str, float]:
@@ -168,6 +186,7 @@ class FitResult:
             "teacher": sum(r.seconds_teacher for r in self.history),
             "student": sum(r.seconds_student for r in self.history),
             "validation": sum(r.seconds_validation for r in self.history),
+            "refinement": self.seconds_refinement,
             "tightening": self.seconds_tightening,
         }
 
@@ -205,6 +224,11 @@ class AdaptiveTeaching:
             if callback is not None:
                 callback(record)
         result = replace(run.result(), seconds_before_resume=before)
+        if cfg.refine.generations > 0:
+            t0 = time.perf_counter()
+            refined = run.refine(result.machine)
+            result = replace(result, machine=refined.machine, refinement=refined,
+                             seconds_refinement=time.perf_counter() - t0)
         if cfg.clearance_margin is None:
             return result
         t0 = time.perf_counter()
@@ -376,6 +400,14 @@ class _Run:
             machine, best = candidate, cost
         return replace(student, machine=machine)
 
+    def refine(self, machine: StateMachine) -> RefineResult:
+        """Student refinement: candidates scored on fresh training episodes, the result
+        accepted on this run's validation episodes (:mod:`nsrl.learn.refine`)."""
+        key = jax.random.fold_in(self.key, 20_000_000)
+        search = sample_episodes(self.env, jax.random.fold_in(key, 0), "train", self.cfg.refine.episodes)
+        return refine_machine(self.env, machine, self.cfg.refine, jax.random.fold_in(key, 1),
+                              self.cfg.time_weight, search, (self.val_params, self.val_inits))
+
     def tighten(self, machine: StateMachine, margin: float) -> tuple[StateMachine, list[TightenedGuard]]:
         """Clearance tightening on this run's validation episodes (training split)."""
         return tighten_clearance_guards(self.env, machine, self.val_params, self.val_inits, self.trial_caps(), margin)
@@ -447,9 +479,10 @@ class _Run:
         if state.get("version") != CHECKPOINT_VERSION or state.get("env") != self.env.name:
             raise UserInputError(f"checkpoint {path} is for another run (env {state.get('env')!r})")
         # A resumed run may raise the iteration limit; every other setting must match.
-        # Clearance tightening runs after the loop, so its margin may change too.
-        saved = dict(state.get("config") or {}, max_iterations=None, clearance_margin=None)
-        wanted = dict(json.loads(json.dumps(self.cfg.to_dict())), max_iterations=None, clearance_margin=None)
+        # Refinement and clearance tightening run after the loop, so they may change too.
+        after_loop = {"max_iterations": None, "clearance_margin": None, "refine": None}
+        saved = dict(state.get("config") or {}, **after_loop)
+        wanted = dict(json.loads(json.dumps(self.cfg.to_dict())), **after_loop)
         teacher = saved.get("teacher")
         if isinstance(teacher, dict) and "method" not in teacher:
             # written before the teacher had a method: a gradient run, the CEM settings unused

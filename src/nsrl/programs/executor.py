@@ -71,6 +71,11 @@ def _flatten_guard(guard: Guard, num_features: int) -> list[tuple[int, int, int,
     return nodes
 
 
+def atom_nodes(guard: Guard, num_features: int) -> list[int]:
+    """Executor node indices of a guard's atoms, in the left-to-right order of its atoms."""
+    return [i for i, node in enumerate(_flatten_guard(guard, num_features)) if node[0] == OP_ATOM]
+
+
 def guard_nodes(guard: Guard) -> int:
     """Number of executor nodes a guard needs."""
     if isinstance(guard, (And, Or)):

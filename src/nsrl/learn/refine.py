@@ -1,0 +1,200 @@
+"""Refinement of a learned machine's continuous parameters on its own closed-loop rollouts.
+
+Adaptive teaching fits each mode's action and each guard's thresholds to the teachers'
+segments (EM, Algorithm 1); the student's own closed-loop behaviour enters only through
+validation. This step keeps the machine's structure — its modes, its edges and the shape of
+every guard — and searches its continuous parameters, every mode's action and every atom's
+threshold, by the cross-entropy method on the closed-loop task loss of the student on
+training episodes: the teacher's objective (thesis eq. 5.9: safety + goal + time weight ·
+time + the environment's per-step objective), now measured on the policy instead of a
+loop-free plan (:func:`nsrl.rollout.task_losses`). Because the time weight rewards reaching
+the goal sooner, refinement tends to turn hesitant modes into full pushes and to switch at
+the turns of a swing, which matters when a harder test leaves fewer switches per unit of
+progress (BENCHMARKS.md, issue 4, session 12).
+
+Each episode that fails the success criterion adds ``failure_cost`` to its loss, so the
+search cannot buy a lower shaping objective with failures. The search's best sample and
+its final mean are scored on a *separate* set of training episodes (the run's validation
+episodes); the better one replaces the learned machine only if it lowers the mean loss
+there, otherwise the learned machine is kept unchanged. Proportional
+modes keep their feature weights; only their bias moves.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from nsrl.envs.base import Env, EvalCaps, Params
+from nsrl.learn.loopfree import ACTION_LIMIT
+from nsrl.programs.executor import MachineArrays, atom_nodes, compile_machine
+from nsrl.programs.statemachine import END, START, And, Guard, Linear, Or, StateMachine, Threshold, guard_atoms
+from nsrl.rollout import task_losses
+
+#: a rollout whose simulator produced NaN/inf costs this much
+NON_FINITE_LOSS = 1e3
+
+
+@dataclass(frozen=True)
+class RefineConfig:
+    """Cross-entropy search over a machine's mode actions and guard thresholds."""
+
+    generations: int = 0  #: 0 switches refinement off
+    population: int = 32
+    elites: int = 6
+    episodes: int = 200  #: training episodes every candidate is scored on (common draws)
+    action_std: float = 0.3  #: initial spread of each raw mode action (actions lie in [−5, 5])
+    threshold_std: float = 0.05  #: initial spread of each threshold, relative to its size...
+    min_threshold_std: float = 0.05  #: ...but at least this much
+    #: added to the loss of each episode that fails the success criterion, so that the search
+    #: does not buy a lower shaping objective (the quad's centring) with failures
+    failure_cost: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.generations < 0:
+            raise ValueError(f"refinement generations must be >= 0, got {self.generations}")
+        if self.population < 2 or not 1 <= self.elites < self.population:
+            raise ValueError(f"refinement needs population >= 2 and 1 <= elites < population, got "
+                             f"{self.population} and {self.elites}")
+        if self.episodes < 1:
+            raise ValueError(f"refinement episodes must be >= 1, got {self.episodes}")
+
+
+@dataclass(frozen=True)
+class RefineResult:
+    machine: StateMachine  #: the refined machine if accepted, else the input machine
+    accepted: bool
+    #: mean refinement loss (task loss + failure cost) and success rate on the acceptance
+    #: episodes, before and after
+    loss_before: float
+    loss_after: float
+    success_before: float
+    success_after: float
+    generations: int
+
+
+@dataclass(frozen=True)
+class _Layout:
+    """Where each searched parameter sits in the machine's arrays.
+
+    Parameters are the K·A mode actions followed by one value per guard atom (a threshold's
+    α, or a linear atom's bias). An atom's array bias moves by ``sign`` times its change:
+    ``x ≥ α`` stores −α, ``x ≤ α`` stores α, a linear atom its bias over the weights' norm.
+    """
+
+    num_actions: int  # K·A
+    source: np.ndarray
+    target: np.ndarray
+    node: np.ndarray
+    sign: np.ndarray
+    initial: np.ndarray  # the machine's parameter vector
+    is_action: np.ndarray  # bool mask over the vector
+
+
+def _layout(machine: StateMachine) -> _Layout:
+    """The searched parameters of ``machine`` and their places in its compiled arrays."""
+    k, f = machine.num_modes, len(machine.feature_names)
+    actions = np.array([m.bias for m in machine.modes], dtype=float).reshape(-1)
+    places: list[tuple[int, int, int]] = []  # (source, target, node) of each atom
+    sign, value = [], []
+    for t in machine.transitions:
+        s = k if t.source == START else machine.mode_index(t.source)
+        d = k if t.target == END else machine.mode_index(t.target)
+        for i, atom in zip(atom_nodes(t.guard, f), guard_atoms(t.guard), strict=True):
+            places.append((s, d, i))
+            if isinstance(atom, Threshold):
+                sign.append(-1.0 if atom.op == ">=" else 1.0)
+                value.append(atom.threshold)
+            else:
+                sign.append(1.0 / float(np.linalg.norm(atom.weights)))
+                value.append(atom.bias)
+    vector = np.concatenate([actions, np.asarray(value, dtype=float)])
+    index = np.asarray(places, dtype=np.int32).reshape(-1, 3)
+    return _Layout(actions.size, index[:, 0], index[:, 1], index[:, 2], np.asarray(sign, float), vector,
+                   np.arange(vector.size) < actions.size)
+
+
+def _with_vector(base: MachineArrays, layout: _Layout, vector: jax.Array) -> MachineArrays:
+    """``base`` with its mode actions and atom biases set from a parameter vector."""
+    delta = vector - jnp.asarray(layout.initial, vector.dtype)
+    mode_bias = base.mode_bias + delta[:layout.num_actions].reshape(base.mode_bias.shape)
+    atom_delta = delta[layout.num_actions:] * jnp.asarray(layout.sign, vector.dtype)
+    atom_bias = base.atom_bias.at[layout.source, layout.target, layout.node].add(atom_delta)
+    return base._replace(mode_bias=mode_bias, atom_bias=atom_bias)
+
+
+def _rebuild_guard(guard: Guard, values: list[float]) -> Guard:
+    """``guard`` with its atoms' parameters taken, left to right, from ``values`` (consumed)."""
+    if isinstance(guard, Threshold):
+        return replace(guard, threshold=float(values.pop(0)))
+    if isinstance(guard, Linear):
+        return replace(guard, bias=float(values.pop(0)))
+    children = tuple(_rebuild_guard(c, values) for c in guard.children)
+    return And(children) if isinstance(guard, And) else Or(children)
+
+
+def with_parameters(machine: StateMachine, vector: np.ndarray) -> StateMachine:
+    """``machine`` with the mode actions and atom parameters of ``vector`` (see :class:`_Layout`)."""
+    layout = _layout(machine)
+    a = len(machine.action_names)
+    actions = np.asarray(vector[:layout.num_actions], float).reshape(machine.num_modes, a)
+    modes = tuple(replace(m, bias=tuple(float(v) for v in actions[i])) for i, m in enumerate(machine.modes))
+    values = [float(v) for v in vector[layout.num_actions:]]
+    transitions = tuple(replace(t, guard=_rebuild_guard(t.guard, values)) for t in machine.transitions)
+    return replace(machine, modes=modes, transitions=transitions)
+
+
+def _mean_losses(env: Env, base: MachineArrays, layout: _Layout, vectors: jax.Array, params: Params,
+                 inits: jax.Array, caps: EvalCaps, time_weight: float,
+                 failure_cost: float) -> tuple[jax.Array, jax.Array]:
+    """Mean refinement loss (task loss + failure cost) and success rate of each parameter
+    vector (rows) on the given episodes."""
+
+    def one(vector: jax.Array) -> tuple[jax.Array, jax.Array]:
+        outcome, loss = task_losses(env, _with_vector(base, layout, vector), params, inits, caps, time_weight)
+        failed = 1.0 - outcome.success.astype(loss.dtype)
+        loss = jnp.where(jnp.isfinite(loss), loss + failure_cost * failed, NON_FINITE_LOSS)
+        return jnp.mean(loss), 1.0 - jnp.mean(failed)
+
+    return jax.lax.map(one, vectors)
+
+
+def refine_machine(env: Env, machine: StateMachine, cfg: RefineConfig, key: jax.Array, time_weight: float,
+                   search: tuple[Params, jax.Array], accept: tuple[Params, jax.Array],
+                   caps: EvalCaps | None = None) -> RefineResult:
+    """Cross-entropy search of ``machine``'s continuous parameters (module docstring).
+
+    ``search`` holds the training episodes every candidate is scored on, ``accept`` the
+    separate training episodes that decide whether the best candidate replaces ``machine``.
+    """
+    caps = caps or env.caps
+    layout = _layout(machine)
+    base = compile_machine(machine)
+    dtype = base.mode_bias.dtype
+    losses = jax.jit(lambda v, p, x: _mean_losses(env, base, layout, v, p, x, caps, time_weight, cfg.failure_cost))
+    initial = jnp.asarray(layout.initial, dtype)
+    mean = layout.initial.copy()
+    std = np.where(layout.is_action, cfg.action_std,
+                   np.maximum(cfg.threshold_std * np.abs(layout.initial), cfg.min_threshold_std))
+    best_vector, best_loss = layout.initial.copy(), float(losses(initial[None], *search)[0][0])
+    for generation in range(cfg.generations):
+        noise = np.asarray(jax.random.normal(jax.random.fold_in(key, generation), (cfg.population, mean.size)))
+        population = mean + std * noise
+        population[:, layout.is_action] = np.clip(population[:, layout.is_action], -ACTION_LIMIT, ACTION_LIMIT)
+        scores = np.asarray(losses(jnp.asarray(population, dtype), *search)[0], dtype=float)
+        elites = population[np.argsort(scores, kind="stable")[:cfg.elites]]
+        mean, std = elites.mean(axis=0), elites.std(axis=0) + 1e-3
+        if scores.min() < best_loss:
+            best_loss, best_vector = float(scores.min()), population[int(np.argmin(scores))]
+    # The best sample is partly chosen by the search episodes' luck; the final mean of the
+    # elites is the smoother estimate. The acceptance episodes decide between them.
+    candidates = np.stack([layout.initial, best_vector, mean])
+    loss, success = (np.asarray(v, dtype=float) for v in losses(jnp.asarray(candidates, dtype), *accept))
+    pick = 1 + int(np.argmin(loss[1:]))
+    accepted = bool(loss[pick] < loss[0] - 1e-9)
+    refined = with_parameters(machine, candidates[pick]) if accepted else machine
+    return RefineResult(refined, accepted, float(loss[0]), float(loss[pick]), float(success[0]),
+                        float(success[pick]), cfg.generations)
