@@ -5,6 +5,7 @@ from __future__ import annotations
 from nsrl.cli import build_parser
 from nsrl.cli.train_cmd import config_from_args
 from nsrl.envs import make
+from nsrl.learn.adaptive import DEFAULT_REFINE_GENERATIONS
 
 
 def _config(*argv: str):
@@ -25,7 +26,7 @@ def test_policy_class_flags_replace_the_benchmark_defaults():
 
 
 def test_refine_generations_flag_sets_the_refinement():
-    assert _config("acrobot", "--out", "unused").refine.generations == 15
+    assert _config("acrobot", "--out", "unused").refine.generations == DEFAULT_REFINE_GENERATIONS == 40
     assert _config("acrobot", "--out", "unused", "--refine-generations", "0").refine.generations == 0
     assert _config("swimmer", "--out", "unused", "--refine-generations", "3").refine.generations == 3
 

@@ -54,8 +54,11 @@ from nsrl.programs.statemachine import END, START, StateMachine
 from nsrl.rollout import evaluate_batch
 
 CHECKPOINT_VERSION = 1
-#: CEM generations of the student refinement by default (BENCHMARKS.md, issue 4, session 12)
-DEFAULT_REFINE_GENERATIONS = 15
+#: CEM generations of the student refinement in ``nsrl train``. 40 rather than 15: on the
+#: acrobot (seeds 1, 2) and mountain car (seeds 1, 3) the validation loss was as low or lower
+#: with 40, and with 15 acrobot seed 1's refinement did not pass validation (BENCHMARKS.md,
+#: issue 4, session 12).
+DEFAULT_REFINE_GENERATIONS = 40
 MIN_MODE_STEPS = 3.0  #: mean control steps per mode entry below which a student chatters
 
 
