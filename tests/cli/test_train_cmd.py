@@ -33,7 +33,8 @@ def test_refine_generations_flag_sets_the_refinement():
 
 def test_a_refined_run_reports_the_refinement(tmp_path):
     """One refinement generation after a one-iteration run: eval.json and the policy's
-    provenance say what it did, and a kept refinement lowered the validation loss."""
+    provenance say what it did, and it was kept exactly when it did better on the
+    acceptance episodes."""
     import json
 
     from nsrl.cli import main
@@ -45,7 +46,8 @@ def test_a_refined_run_reports_the_refinement(tmp_path):
     assert main(["train", "mountain_car", "--out", str(tmp_path), *tiny, "--refine-generations", "1"]) == 0
     report = json.loads((tmp_path / "eval.json").read_text())["refinement"]
     assert report["generations"] == 1 and report["accepted"] in (True, False)
-    assert report["accepted"] == (report["loss_after"] < report["loss_before"])
+    assert report["accepted"] == (report["loss_after"] < report["loss_before"]
+                                  and report["success_after"] >= report["success_before"])
     provenance = StateMachine.load(tmp_path / "policy.json").provenance
     assert provenance["refinement"] == report
     assert provenance["config"]["refine"]["generations"] == 1

@@ -92,6 +92,7 @@ def test_refinement_lowers_the_loss_of_a_weak_machine_and_is_kept():
     cfg = RefineConfig(generations=4, population=8, elites=3, episodes=16, action_std=1.0)
     result = refine_machine(env, machine, cfg, jax.random.PRNGKey(2), 0.001, search, accept)
     assert result.accepted and result.loss_after < result.loss_before
+    assert result.success_after >= result.success_before
     assert result.machine != machine
     # only continuous parameters moved: same modes, edges and guard shapes
     assert [m.name for m in result.machine.modes] == ["right", "left"]
@@ -115,7 +116,8 @@ def test_without_generations_nothing_is_accepted_and_the_machine_is_returned():
 
 
 def test_refinement_settings_are_validated():
-    for bad in ({"generations": -1}, {"population": 1}, {"elites": 0}, {"elites": 32}, {"episodes": 0}):
+    for bad in ({"generations": -1}, {"population": 1}, {"elites": 0}, {"elites": 32}, {"episodes": 0},
+                {"accept_episodes": 0}):
         with pytest.raises(ValueError):
             RefineConfig(**bad)
 

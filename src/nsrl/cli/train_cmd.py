@@ -69,8 +69,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "approach training shows safe plus M (default 0.1); 'off' keeps EM's thresholds")
     p.add_argument("--refine-generations", type=int, default=None, metavar="G",
                    help="after learning, CEM generations that search the student's mode actions and thresholds "
-                        "on its own closed-loop task loss over training episodes; kept only if better on the "
-                        "validation episodes (default: the benchmark's, 40; 0 for the swimmer; 0 turns it off)")
+                        "on its own closed-loop task loss over training episodes; kept only if, on 1000 other "
+                        "training episodes, it lowers that loss and succeeds as often (default: the benchmark's, "
+                        "40; 0 for the swimmer; 0 turns it off)")
     p.add_argument("--eval-rollouts", type=int, default=1000, help="rollouts per split in eval.json")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -156,7 +157,7 @@ def run(args: argparse.Namespace) -> int:
               "history": [asdict(r) for r in result.history]}
     if result.refinement is not None:
         r = result.refinement
-        print(f"refinement {'kept' if r.accepted else 'not kept'}: validation loss {r.loss_before:.4f} -> "
+        print(f"refinement {'kept' if r.accepted else 'not kept'}: acceptance-episode loss {r.loss_before:.4f} -> "
               f"{r.loss_after:.4f}, success {r.success_before:.3f} -> {r.success_after:.3f}")
     for guard in result.tightened:
         print(f"clearance tightened {guard.describe()}")

@@ -404,12 +404,14 @@ class _Run:
         return replace(student, machine=machine)
 
     def refine(self, machine: StateMachine) -> RefineResult:
-        """Student refinement: candidates scored on fresh training episodes, the result
-        accepted on this run's validation episodes (:mod:`nsrl.learn.refine`)."""
+        """Student refinement on two fresh draws of training episodes, one to search on and
+        one to accept on (:mod:`nsrl.learn.refine`)."""
         key = jax.random.fold_in(self.key, 20_000_000)
-        search = sample_episodes(self.env, jax.random.fold_in(key, 0), "train", self.cfg.refine.episodes)
-        return refine_machine(self.env, machine, self.cfg.refine, jax.random.fold_in(key, 1),
-                              self.cfg.time_weight, search, (self.val_params, self.val_inits))
+        cfg = self.cfg.refine
+        search = sample_episodes(self.env, jax.random.fold_in(key, 0), "train", cfg.episodes)
+        accept = sample_episodes(self.env, jax.random.fold_in(key, 2), "train", cfg.accept_episodes)
+        return refine_machine(self.env, machine, cfg, jax.random.fold_in(key, 1), self.cfg.time_weight,
+                              search, accept)
 
     def tighten(self, machine: StateMachine, margin: float) -> tuple[StateMachine, list[TightenedGuard]]:
         """Clearance tightening on this run's validation episodes (training split)."""

@@ -13,10 +13,10 @@ the turns of a swing, which matters when a harder test leaves fewer switches per
 progress (BENCHMARKS.md, issue 4, session 12).
 
 Each episode that fails the success criterion adds ``failure_cost`` to its loss, so the
-search cannot buy a lower shaping objective with failures. The search's best sample and
-its final mean are scored on a *separate* set of training episodes (the run's validation
-episodes); the better one replaces the learned machine only if it lowers the mean loss
-there, otherwise the learned machine is kept unchanged. Proportional
+search does not buy a lower shaping objective with failures. The search's best sample and
+its final mean are scored on a *separate*, larger set of fresh training episodes; the better
+one replaces the learned machine only if it lowers the mean loss there *and* succeeds on at
+least as many of those episodes, otherwise the learned machine is kept unchanged. Proportional
 modes keep their feature weights; only their bias moves.
 """
 
@@ -46,12 +46,17 @@ class RefineConfig:
     population: int = 32
     elites: int = 6
     episodes: int = 200  #: training episodes every candidate is scored on (common draws)
+    #: fresh training episodes that decide whether the result is kept; many, because a
+    #: refinement must not raise a failure rate of a few in a thousand
+    accept_episodes: int = 1000
     action_std: float = 0.3  #: initial spread of each raw mode action (actions lie in [−5, 5])
     threshold_std: float = 0.05  #: initial spread of each threshold, relative to its size...
     min_threshold_std: float = 0.05  #: ...but at least this much
-    #: added to the loss of each episode that fails the success criterion, so that the search
-    #: does not buy a lower shaping objective (the quad's centring) with failures
-    failure_cost: float = 1.0
+    #: added to the loss of each episode that fails the success criterion. It must outweigh
+    #: an episode's shaping objective, or the search buys centring with failures: the QuadPO
+    #: centring term sums to about 3 per training episode, and with a cost of 1 the search
+    #: traded 1.5 % of the training successes for it (BENCHMARKS.md, issue 4, session 12)
+    failure_cost: float = 10.0
 
     def __post_init__(self) -> None:
         if self.generations < 0:
@@ -59,8 +64,8 @@ class RefineConfig:
         if self.population < 2 or not 1 <= self.elites < self.population:
             raise ValueError(f"refinement needs population >= 2 and 1 <= elites < population, got "
                              f"{self.population} and {self.elites}")
-        if self.episodes < 1:
-            raise ValueError(f"refinement episodes must be >= 1, got {self.episodes}")
+        if self.episodes < 1 or self.accept_episodes < 1:
+            raise ValueError(f"refinement episodes must be >= 1, got {self.episodes} and {self.accept_episodes}")
 
 
 @dataclass(frozen=True)
@@ -168,7 +173,7 @@ def refine_machine(env: Env, machine: StateMachine, cfg: RefineConfig, key: jax.
     """Cross-entropy search of ``machine``'s continuous parameters (module docstring).
 
     ``search`` holds the training episodes every candidate is scored on, ``accept`` the
-    separate training episodes that decide whether the best candidate replaces ``machine``.
+    separate training episodes that decide whether a candidate replaces ``machine``.
     """
     caps = caps or env.caps
     layout = _layout(machine)
@@ -194,7 +199,7 @@ def refine_machine(env: Env, machine: StateMachine, cfg: RefineConfig, key: jax.
     candidates = np.stack([layout.initial, best_vector, mean])
     loss, success = (np.asarray(v, dtype=float) for v in losses(jnp.asarray(candidates, dtype), *accept))
     pick = 1 + int(np.argmin(loss[1:]))
-    accepted = bool(loss[pick] < loss[0] - 1e-9)
+    accepted = bool(loss[pick] < loss[0] - 1e-9 and success[pick] >= success[0])
     refined = with_parameters(machine, candidates[pick]) if accepted else machine
     return RefineResult(refined, accepted, float(loss[0]), float(loss[pick]), float(success[0]),
                         float(success[pick]), cfg.generations)
