@@ -122,7 +122,8 @@ def test_refinement_settings_are_validated():
             RefineConfig(**bad)
 
 
-def test_nsrl_train_refines_by_default_except_the_swimmer():
+def test_nsrl_train_refines_by_default_except_the_car_and_the_swimmer():
     assert AdaptiveConfig().refine.generations == 0  # the library's default: off
     assert AdaptiveConfig.for_env(make("acrobot")).refine.generations == DEFAULT_REFINE_GENERATIONS
     assert AdaptiveConfig.for_env(make("swimmer")).refine.generations == 0
+    assert AdaptiveConfig.for_env(make("car")).refine.generations == 0

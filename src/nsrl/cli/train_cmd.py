@@ -71,7 +71,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="after learning, CEM generations that search the student's mode actions and thresholds "
                         "on its own closed-loop task loss over training episodes; kept only if, on 1000 other "
                         "training episodes, it lowers that loss and succeeds as often (default: the benchmark's, "
-                        "40; 0 for the swimmer; 0 turns it off)")
+                        "40; 0 for the car and the swimmer; 0 turns it off)")
     p.add_argument("--eval-rollouts", type=int, default=1000, help="rollouts per split in eval.json")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
