@@ -86,7 +86,7 @@ def main(candidates: int) -> None:
     scored.sort(key=lambda t: -t[0])
     print(f"random search over {candidates} depth-2 machines, best five (draw 1 / draw 2):")
     for s, m in scored[:5]:
-        guards = [line.strip() for line in to_text(m).splitlines() if line.strip().startswith("m")][2:]
+        guards = [line.strip() for line in to_text(m).splitlines() if "→" in line and "start" not in line]
         print(f"  {s:.3f} / {score(m, 2):.3f}   " + "; ".join(guards))
 
 

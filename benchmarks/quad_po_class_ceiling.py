@@ -72,7 +72,8 @@ def main(generations: int, population: int, seed: int) -> None:
     print(f"test success: draw 1 {best[0]:.3f}, draw 2 {score(v, 2):.3f}")
     ok = np.asarray(runs[1](compile_machine(machine(v))))
     vx = np.asarray(draws[1][1][:, 2])
-    for lo in np.arange(1.96, 2.04, 0.01):
+    for i in range(8):  # bands of 0.01 over vx in [1.96, 2.04)
+        lo = 1.96 + 0.01 * i
         band = (vx >= lo) & (vx < lo + 0.01)
         print(f"  vx in [{lo:.2f}, {lo + 0.01:.2f}): success {ok[band].mean():.3f} of {band.sum()}")
 
