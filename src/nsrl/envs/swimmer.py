@@ -345,8 +345,9 @@ class Swimmer(Env):
     # 0's first student then swims every training episode to x = 8 (BENCHMARKS.md).
     # Edge pruning is off: with MJX steps it validated every candidate removal of up to 12
     # edges per round (20 episodes of 1250 steps each) and had not finished after 10 min.
-    # Student refinement is off: its default search scores 480 candidates on 200 training
-    # episodes of 1250 steps, about 16 s each here, two hours in all.
+    # Student refinement is off: its default search scores 1280 candidates on 200 training
+    # episodes of 1250 steps: about 16 s each at the 65 µs per episode step of
+    # benchmarks/swimmer_step_speed.py, more than five hours in all (an estimate, not run).
     learn_defaults = LearnDefaults(
         num_modes=4, num_segments=20, steps_per_segment=20, guard_depth=2, time_weight=0.0,
         budget=(("num_teachers", 4), ("rho", 4), ("reference_samples", 20), ("validation_rollouts", 20),
