@@ -98,11 +98,8 @@ def learn(env: Env, seed: int, run_dir: Path, cfg: AdaptiveConfig, budget: str) 
         "date": datetime.date.today().isoformat(),
         "machine": f"{platform.machine()}, {platform.python_implementation()} {platform.python_version()}",
         "seed": seed,
-        "iterations": len(result.history),
-        "best_iteration": result.best_iteration,
         "config": json.loads(json.dumps(cfg.resolved(env).to_dict())),
-        "tightened_guards": [asdict(g) for g in result.tightened],
-        "refinement": result.refinement_summary(),
+        **result.summary(),
     }
     m = result.machine
     machine = StateMachine(m.modes, m.transitions, m.feature_names, m.action_names, env.name, provenance)
@@ -110,10 +107,7 @@ def learn(env: Env, seed: int, run_dir: Path, cfg: AdaptiveConfig, budget: str) 
     record = {"env": env.name, "seed": seed, "budget": budget, "learn_seconds": seconds,
               "learn_cpu_seconds": cpu_seconds, "resumed": resumed,
               "learn_seconds_before_resume": result.seconds_before_resume,
-              "iterations": len(result.history), "best_iteration": result.best_iteration,
-              "seconds": result.seconds, "tightened_guards": [asdict(g) for g in result.tightened],
-              "refinement": result.refinement_summary(),
-              "history": [asdict(r) for r in result.history]}
+              **result.summary(), "seconds": result.seconds, "history": [asdict(r) for r in result.history]}
     (run_dir / "learn.json").write_text(json.dumps(record, indent=2) + "\n")
     return record
 

@@ -151,10 +151,7 @@ def run(args: argparse.Namespace) -> int:
 
     report = {"env": env.name, "seed": args.seed, "learn_seconds": learn_seconds,
               "learn_seconds_before_resume": result.seconds_before_resume,
-              "iterations": len(result.history), "best_iteration": result.best_iteration,
-              "seconds": result.seconds, "tightened_guards": [asdict(g) for g in result.tightened],
-              "refinement": result.refinement_summary(),
-              "history": [asdict(r) for r in result.history]}
+              **result.summary(), "seconds": result.seconds, "history": [asdict(r) for r in result.history]}
     if result.refinement is not None:
         r = result.refinement
         print(f"refinement {'kept' if r.accepted else 'not kept'}: acceptance-episode loss {r.loss_before:.4f} -> "
@@ -207,11 +204,8 @@ def _provenance(args: argparse.Namespace, cfg: AdaptiveConfig, env: Env, result:
         "date": datetime.date.today().isoformat(),
         "machine": f"{platform.machine()}, {platform.python_implementation()} {platform.python_version()}",
         "seed": args.seed,
-        "iterations": len(result.history),
-        "best_iteration": result.best_iteration,
         "config": json.loads(json.dumps(cfg.resolved(env).to_dict())),
-        "tightened_guards": [asdict(g) for g in result.tightened],
-        "refinement": result.refinement_summary(),
+        **result.summary(),
     }
 
 

@@ -177,11 +177,13 @@ class FitResult:
     refinement: RefineResult | None = None
     seconds_refinement: float = 0.0
 
-    def refinement_summary(self) -> dict[str, Any] | None:
-        """What student refinement did, without the machine (``None``: it was off)."""
-        if self.refinement is None:
-            return None
-        return {f.name: getattr(self.refinement, f.name) for f in fields(self.refinement) if f.name != "machine"}
+    def summary(self) -> dict[str, Any]:
+        """JSON-ready facts of the run for reports and provenance: iterations, the best one,
+        and what refinement and clearance tightening did (``refinement`` is ``None`` when off)."""
+        refinement = None if self.refinement is None else {
+            f.name: getattr(self.refinement, f.name) for f in fields(self.refinement) if f.name != "machine"}
+        return {"iterations": len(self.history), "best_iteration": self.best_iteration,
+                "tightened_guards": [asdict(g) for g in self.tightened], "refinement": refinement}
 
     @property
     def seconds(self) -> dict[str, float]:
