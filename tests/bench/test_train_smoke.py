@@ -37,12 +37,16 @@ def test_tiny_train_run_writes_a_policy_for_the_benchmark(name, tmp_path, capsys
     assert machine.env == name
     assert machine.feature_names == env.feature_names and machine.action_names == env.action_names
     assert 1 <= machine.num_modes <= env.learn_defaults.num_modes
-    assert machine.max_guard_depth() <= max(1, env.learn_defaults.guard_depth)
+    report = json.loads((tmp_path / "eval.json").read_text())
+    # the depth of the attempt that was kept: the benchmark's, or its fallback's
+    assert report["guard_atoms"] == (env.learn_defaults.guard_depth if not report["earlier_attempts"]
+                                     else AdaptiveConfig.for_env(env).fallback_guard_atoms)
+    assert machine.max_guard_depth() <= report["guard_atoms"]
+    assert machine.provenance["guard_atoms"] == report["guard_atoms"]
     config = machine.provenance["config"]
     assert config["segments"] == env.learn_defaults.num_segments
     assert config["steps_per_segment"] == env.learn_defaults.steps_per_segment
     assert config["teacher"]["method"] == AdaptiveConfig.for_env(env).teacher.method
-    report = json.loads((tmp_path / "eval.json").read_text())
     assert report["iterations"] == 1
     for split in ("train", "test"):
         assert report[split]["rollouts"] == 4 and 0.0 <= report[split]["success"] <= 1.0

@@ -17,12 +17,21 @@ def _config(*argv: str):
 def test_policy_class_flags_replace_the_benchmark_defaults():
     default = _config("mountain_car", "--out", "unused")
     assert (default.num_modes, default.guard_atoms, default.segments, default.steps_per_segment,
-            default.time_weight) == (2, 2, 6, 50, 0.001)
-    cfg = _config("mountain_car", "--out", "unused", "--modes", "3", "--guard-depth", "1", "--segments", "4",
+            default.time_weight, default.fallback_guard_atoms) == (2, 1, 6, 50, 0.001, 2)
+    cfg = _config("mountain_car", "--out", "unused", "--modes", "3", "--guard-depth", "2", "--segments", "4",
                   "--steps-per-segment", "25", "--time-weight", "0")
-    assert (cfg.num_modes, cfg.guard_atoms, cfg.segments, cfg.steps_per_segment, cfg.time_weight) == (3, 1, 4, 25, 0.0)
-    # the student fits what the run was configured with
-    assert (cfg.student.num_modes, cfg.student.guard_atoms) == (3, 1)
+    assert (cfg.num_modes, cfg.guard_atoms, cfg.segments, cfg.steps_per_segment, cfg.time_weight) == (3, 2, 4, 25, 0.0)
+    # the student fits what the run was configured with; a fallback no larger than the depth is dropped
+    assert (cfg.student.num_modes, cfg.student.guard_atoms) == (3, 2)
+    assert cfg.fallback_guard_atoms is None
+
+
+def test_fallback_guard_depth_flag():
+    assert _config("mountain_car", "--out", "unused", "--fallback-guard-depth", "off").fallback_guard_atoms is None
+    assert _config("mountain_car", "--out", "unused", "--fallback-guard-depth", "3").fallback_guard_atoms == 3
+    assert _config("acrobot", "--out", "unused").fallback_guard_atoms is None
+    assert _config("acrobot", "--out", "unused", "--guard-depth", "1",
+                   "--fallback-guard-depth", "2").fallback_guard_atoms == 2
 
 
 def test_refine_generations_flag_sets_the_refinement():

@@ -43,6 +43,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     policy.add_argument("--modes", type=int, default=None, metavar="K", help="number of modes")
     policy.add_argument("--guard-depth", type=int, default=None, metavar="D",
                         help="atoms per switching condition (the Boolean tree depth)")
+    policy.add_argument("--fallback-guard-depth", type=_depth_or_off, default=None, metavar="D",
+                        help="if no student solves every validation episode, learn again with guards "
+                             "of depth D ('off': no second attempt; default: the benchmark's, 2 for "
+                             "the mountain car, off elsewhere)")
     policy.add_argument("--segments", type=int, default=None, metavar="N", help="segments per teacher plan")
     policy.add_argument("--steps-per-segment", type=int, default=None, metavar="N",
                         help="control steps per plan segment at the longest step")
@@ -90,6 +94,18 @@ def _margin(text: str) -> float | str:
     return value
 
 
+def _depth_or_off(text: str) -> int | str:
+    if text == "off":
+        return text
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer or 'off', got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be positive, got {text}")
+    return value
+
+
 def config_from_args(args: argparse.Namespace, env: Env) -> AdaptiveConfig:
     """The benchmark's default configuration (:meth:`AdaptiveConfig.for_env`) with the flags applied."""
     cfg = AdaptiveConfig.for_env(env)
@@ -105,6 +121,9 @@ def config_from_args(args: argparse.Namespace, env: Env) -> AdaptiveConfig:
     cfg = replace(cfg, **{k: v for k, v in {
         "num_modes": args.modes, "guard_atoms": args.guard_depth, "segments": args.segments,
         "steps_per_segment": args.steps_per_segment, "time_weight": args.time_weight}.items() if v is not None})
+    if args.fallback_guard_depth is not None:
+        cfg = replace(cfg, fallback_guard_atoms=None if args.fallback_guard_depth == "off"
+                      else args.fallback_guard_depth)
     if args.max_iterations is not None:
         cfg = replace(cfg, max_iterations=args.max_iterations)
     if args.teachers is not None:
@@ -152,6 +171,10 @@ def run(args: argparse.Namespace) -> int:
     report = {"env": env.name, "seed": args.seed, "learn_seconds": learn_seconds,
               "learn_seconds_before_resume": result.seconds_before_resume,
               **result.summary(), "seconds": result.seconds, "history": [asdict(r) for r in result.history]}
+    for attempt in result.attempts:
+        print(f"guards of depth {attempt.guard_atoms} did not fit: best validation success "
+              f"{attempt.best_validation_success:.2f} after {len(attempt.history)} iterations; "
+              f"learned again with depth {result.guard_atoms}")
     if result.refinement is not None:
         r = result.refinement
         print(f"refinement {'kept' if r.accepted else 'not kept'}: acceptance-episode loss {r.loss_before:.4f} -> "
@@ -165,7 +188,8 @@ def run(args: argparse.Namespace) -> int:
         print(summary.to_text())
     report["eval_seconds"] = time.perf_counter() - t0
     (out / "eval.json").write_text(json.dumps(report, indent=2) + "\n")
-    print(f"learned in {learn_seconds:.1f} s over {len(result.history)} iterations "
+    iterations = len(result.history) + sum(len(a.history) for a in result.attempts)
+    print(f"learned in {learn_seconds:.1f} s over {iterations} iterations "
           f"(teacher {result.seconds['teacher']:.1f} s, student {result.seconds['student']:.1f} s, "
           f"validation {result.seconds['validation']:.1f} s, refinement {result.seconds['refinement']:.1f} s, "
           f"tightening {result.seconds['tightening']:.1f} s"

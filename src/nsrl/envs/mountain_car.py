@@ -49,14 +49,17 @@ class MountainCar(Env):
     # 20 mode switches, 100 steps · test_dt_scale 2 per mode; they bind before the authors'
     # 50000-step cap.
     caps = EvalCaps(max_switches=20, steps_per_mode=200, max_steps=50_000)
-    # Guard depth 2, not the authors' 1 (reference §3.9): when a seed's teachers turn from the
-    # right push to the left one while the car still moves right, the left segment starts
-    # with v > 0, so no depth-1 velocity guard can end it at the turn, and a position guard
-    # cannot be reached by every engine. With depth 1, seeds 2–5 of 0–5 learned no student
-    # with training success above 0.53 in 20 iterations; with depth 2 every one of the six
-    # reached training success 1.000 in one iteration (BENCHMARKS.md, issue 4, session 11).
+    # Depth-1 guards first, as the authors' (reference §3.9), then depth 2 if no depth-1
+    # student solves every validation episode. When a seed's teachers turn from the right
+    # push to the left one while the car still moves right, the left segment starts with
+    # v > 0, so no depth-1 velocity guard can end it at the turn: with depth 1 alone, seeds
+    # 2–5 of 0–5 learned no student with training success above 0.53 in 20 iterations
+    # (session 11). Depth 2 fits every seed, but on seeds 1 and 3 it learned a conjunction
+    # with a position that the weakest test engines do not reach (test 0.953 and 0.972),
+    # where depth 1 learns a velocity switch (BENCHMARKS.md, issue 4, session 13).
     learn_defaults = LearnDefaults(
-        num_modes=2, num_segments=6, steps_per_segment=50, guard_depth=2, time_weight=0.001
+        num_modes=2, num_segments=6, steps_per_segment=50, guard_depth=1, time_weight=0.001,
+        budget=(("fallback_guard_atoms", 2),),
     )
 
     def init(self, key: Array, params: Params) -> Array:

@@ -71,6 +71,12 @@ class AdaptiveConfig:
     segments: int | None = None
     steps_per_segment: int | None = None
     guard_atoms: int | None = None
+    #: if the run ends without a student that solves every validation episode, learning
+    #: starts over with guards of this many atoms (``None``: no second attempt). Smaller
+    #: guards first (Occam's razor): the mountain car tries the reference's depth-1 guards,
+    #: and falls back to depth 2 on the seeds where depth 1 cannot fit its training episodes
+    #: (``nsrl.envs.mountain_car``). Earlier attempts are recorded in :attr:`FitResult.attempts`.
+    fallback_guard_atoms: int | None = None
     time_weight: float | None = None
     max_iterations: int = 20
     reference_samples: int = 100
@@ -135,7 +141,21 @@ class AdaptiveConfig:
             raise UserInputError("teachers, segments, steps per segment and iterations must be positive")
         if cfg.clearance_margin is not None and not cfg.clearance_margin >= 0:
             raise UserInputError(f"the clearance margin must be non-negative, got {cfg.clearance_margin}")
-        return replace(cfg, student=student)
+        fallback = cfg.fallback_guard_atoms
+        if fallback is not None and fallback < 1:
+            raise UserInputError(f"the fallback guard depth must be positive, got {fallback}")
+        if fallback is not None and fallback <= cfg.guard_atoms:
+            fallback = None  # not a larger class: nothing to fall back to
+        return replace(cfg, student=student, fallback_guard_atoms=fallback)
+
+    def attempts(self) -> list["AdaptiveConfig"]:
+        """The resolved configurations tried in turn: this one, then, if set, the same with
+        :attr:`fallback_guard_atoms` (call on a :meth:`resolved` configuration)."""
+        if self.fallback_guard_atoms is None:
+            return [self]
+        deeper = self.fallback_guard_atoms
+        return [self, replace(self, guard_atoms=deeper, fallback_guard_atoms=None,
+                              student=replace(self.student, guard_atoms=deeper))]
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -160,6 +180,23 @@ class IterationRecord:
         return self.seconds_teacher + self.seconds_student + self.seconds_validation
 
 
+@dataclass(frozen=True)
+class AttemptRecord:
+    """A learning attempt whose students did not fit the training episodes, given up for a
+    larger guard class (:attr:`AdaptiveConfig.fallback_guard_atoms`)."""
+
+    guard_atoms: int
+    best_validation_cost: float
+    best_validation_success: float
+    history: tuple[IterationRecord, ...]
+
+    def summary(self) -> dict[str, Any]:
+        return {"guard_atoms": self.guard_atoms, "iterations": len(self.history),
+                "best_validation_cost": self.best_validation_cost,
+                "best_validation_success": self.best_validation_success,
+                "seconds": sum(r.seconds for r in self.history)}
+
+
 @dataclass
 class FitResult:
     machine: StateMachine  # the best deterministic student, unreachable modes pruned, refined, clearances tightened
@@ -176,6 +213,9 @@ class FitResult:
     #: what student refinement did (``None``: it was off)
     refinement: RefineResult | None = None
     seconds_refinement: float = 0.0
+    #: guard atoms of the returned machine's class, and the attempts given up before it
+    guard_atoms: int | None = None
+    attempts: tuple[AttemptRecord, ...] = ()
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready facts of the run for reports and provenance: iterations, the best one,
@@ -183,14 +223,17 @@ class FitResult:
         refinement = None if self.refinement is None else {
             f.name: getattr(self.refinement, f.name) for f in fields(self.refinement) if f.name != "machine"}
         return {"iterations": len(self.history), "best_iteration": self.best_iteration,
+                "guard_atoms": self.guard_atoms, "earlier_attempts": [a.summary() for a in self.attempts],
                 "tightened_guards": [asdict(g) for g in self.tightened], "refinement": refinement}
 
     @property
     def seconds(self) -> dict[str, float]:
+        """Wall time by stage; the iterations of earlier attempts count too."""
+        records = [r for a in self.attempts for r in a.history] + list(self.history)
         return {
-            "teacher": sum(r.seconds_teacher for r in self.history),
-            "student": sum(r.seconds_student for r in self.history),
-            "validation": sum(r.seconds_validation for r in self.history),
+            "teacher": sum(r.seconds_teacher for r in records),
+            "student": sum(r.seconds_student for r in records),
+            "validation": sum(r.seconds_validation for r in records),
             "refinement": self.seconds_refinement,
             "tightening": self.seconds_tightening,
         }
@@ -215,20 +258,36 @@ class AdaptiveTeaching:
             callback: ProgressCallback | None = None) -> FitResult:
         """Learn a state machine for ``env``; returns the best student found."""
         cfg = self.config.resolved(env)
-        run = _Run(env, cfg, seed)
-        ckpt = Path(checkpoint_dir) / "checkpoint.json" if checkpoint_dir is not None else None
-        if resume:
-            if ckpt is None or not ckpt.exists():
-                raise UserInputError(f"--resume: no checkpoint in {checkpoint_dir}")
-            run.load(ckpt)
-        before = sum(r.seconds for r in run.history)
-        while not run.finished:
-            record = run.iterate()
-            if ckpt is not None:
-                run.save(ckpt)
-            if callback is not None:
-                callback(record)
-        result = replace(run.result(), seconds_before_resume=before)
+        if resume and (checkpoint_dir is None or not (Path(checkpoint_dir) / "checkpoint.json").exists()):
+            raise UserInputError(f"--resume: no checkpoint in {checkpoint_dir}")
+        stages = cfg.attempts()
+        if checkpoint_dir is not None and not resume:
+            for stale in Path(checkpoint_dir).glob("checkpoint_guard*"):  # a fallback of an earlier run
+                stale.unlink()
+        attempts: list[AttemptRecord] = []
+        before = 0.0
+        for index, stage in enumerate(stages):
+            run = _Run(env, stage, seed)
+            # The first attempt's checkpoint keeps its name; a fallback attempt has its own.
+            name = "checkpoint.json" if index == 0 else f"checkpoint_guard{stage.guard_atoms}.json"
+            ckpt = Path(checkpoint_dir) / name if checkpoint_dir is not None else None
+            if resume and ckpt is not None and ckpt.exists():
+                run.load(ckpt)
+                before += sum(r.seconds for r in run.history)
+            while not run.finished:
+                record = run.iterate()
+                if ckpt is not None:
+                    run.save(ckpt)
+                if callback is not None:
+                    callback(record)
+            if index + 1 < len(stages) and run.best_success < 1.0:
+                attempts.append(AttemptRecord(stage.guard_atoms, float(run.best_cost), float(run.best_success),
+                                              tuple(run.history)))
+                continue
+            break
+        cfg = stage
+        result = replace(run.result(), seconds_before_resume=before, guard_atoms=stage.guard_atoms,
+                         attempts=tuple(attempts))
         if cfg.refine.generations > 0:
             t0 = time.perf_counter()
             refined = run.refine(result.machine)
@@ -489,6 +548,7 @@ class _Run:
         # Refinement and clearance tightening run after the loop, so they may change too.
         after_loop = {"max_iterations": None, "clearance_margin": None, "refine": None}
         saved = dict(state.get("config") or {}, **after_loop)
+        saved.setdefault("fallback_guard_atoms", None)  # written before fallbacks existed
         wanted = dict(json.loads(json.dumps(self.cfg.to_dict())), **after_loop)
         teacher = saved.get("teacher")
         if isinstance(teacher, dict) and "method" not in teacher:

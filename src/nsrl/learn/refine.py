@@ -160,9 +160,9 @@ def _mean_losses(env: Env, base: MachineArrays, layout: _Layout, vectors: jax.Ar
 
     def one(vector: jax.Array) -> tuple[jax.Array, jax.Array]:
         outcome, loss = task_losses(env, _with_vector(base, layout, vector), params, inits, caps, time_weight)
-        failed = 1.0 - outcome.success.astype(loss.dtype)
-        loss = jnp.where(jnp.isfinite(loss), loss + failure_cost * failed, NON_FINITE_LOSS)
-        return jnp.mean(loss), 1.0 - jnp.mean(failed)
+        succeeded = outcome.success.astype(loss.dtype)
+        loss = jnp.where(jnp.isfinite(loss), loss + failure_cost * (1.0 - succeeded), NON_FINITE_LOSS)
+        return jnp.mean(loss), jnp.mean(succeeded)
 
     return jax.lax.map(one, vectors)
 
