@@ -17,7 +17,7 @@ demo: setup
 	$(BIN)/nsrl train car --seed 0 --out runs/demo
 
 test: setup
-	$(BIN)/python -m pytest -q -n 2 tests
+	$(BIN)/python -m pytest -q -n 2 --durations=20 tests
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

@@ -253,7 +253,7 @@ def write_plots(env: Env, machine: StateMachine, result: FitResult, out: Path) -
         scalars = {k: float(v) for k, v in params.items()}
         label = "_".join(f"{k}{v:g}" for k, v in fixed.items()) or ("train" if i == 0 else "test")
         verdict = "success" if bool(traj.outcome.success) else "failure"
-        title = f"{env.name}: " + ", ".join(f"{k} = {v:.2f}" for k, v in scalars.items()) + f" ({verdict})"
+        title = f"{env.name}: " + ", ".join(f"{k} = {v:.3g}" for k, v in scalars.items()) + f" ({verdict})"
         written.append(save_figure(plot_scene(env, rollout, scalars, title=title), out / f"rollout_{label}.png"))
         written.append(save_figure(plot_actions(rollout, env.action_names, title=title), out / f"actions_{label}.png"))
     if result.last_segments is not None and result.last_responsibilities is not None:
