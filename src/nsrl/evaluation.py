@@ -9,7 +9,6 @@ import time
 from dataclasses import asdict, dataclass
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from nsrl.envs.base import Env, EnvError, EvalCaps, SplitSpec

@@ -20,7 +20,7 @@ from nsrl.models.masks import AttentionMask
 from nsrl.models.neurosymbolic import NeurosymbolicTransformer, ProgramMask
 from nsrl.models.transformer import CommTransformer
 from nsrl.programs.attention import AttentionProgram, feature_map_for
-from nsrl.programs.attention_executor import features, round_seed, rules_to_arrays, select_senders
+from nsrl.programs.attention_executor import features, round_seed, select_senders
 
 
 class ShortCross(RandomCross):

@@ -6,7 +6,6 @@ tested on distances needing four to six; only the battery-driven machine passes.
 
 from __future__ import annotations
 
-import jax
 import pytest
 
 from nsrl.evaluation import evaluate

@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from nsrl.programs.statemachine import END, START, And, Guard, Linear, Or, StateMachine, Threshold
+from nsrl.programs.statemachine import END, START, And, Guard, Linear, StateMachine, Threshold
 from nsrl.verify.numbers import Number
 
 STAY = -1

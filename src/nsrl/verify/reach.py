@@ -188,7 +188,6 @@ class Propagator:
         """
         must = strategy is not None
         model, tables, limits = self.model, self.tables, self.limits
-        k = tables.num_modes
         init = dict(zip(init_box.names, init_box.to_arb()))
         params = {name: init[name] for name in self.param_names}
         state0 = model.initial_state(ARB, {n: init[n] for n in model.init_names}, params)
@@ -211,7 +210,6 @@ class Propagator:
             children: list[_Sym] = []
             for sym in current:
                 outcomes = self._outcomes(sym.box, sym, strategy)
-                at_start = sym.mode == tables.start
                 if not outcomes:  # start with no way out: the machine stops at the initial state
                     reason = self._stop_short(sym.box, must, t)
                     if reason:
