@@ -2,8 +2,9 @@
 gradient, jit/vmap/grad, the link-length interpolation of the MJX model, the proportional
 controller, divergence, and the splits.
 
-Compiling an MJX step with its gradient takes about a minute on a 2-core machine, so jit,
-vmap, grad and the agreement with a plain CPU MuJoCo loop are checked by one compiled function.
+Compiling an MJX step with its gradient takes about three minutes on one core of the 2-core
+machine (170 s of XLA compilation, measured 2026-12-18), so jit, vmap, grad and the agreement
+with a plain CPU MuJoCo loop are checked by one compiled function.
 """
 
 from __future__ import annotations

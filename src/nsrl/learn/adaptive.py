@@ -17,11 +17,16 @@ student failing 14% of training episodes), otherwise restart from scratch; also 
 the best cost is above 1 three iterations after the last restart. After each iteration
 half the teachers (``worst_teachers``) move to the worst validation episodes and the others
 get fresh training states; each fitted student loses every transition whose removal does not
-raise its validation cost (``prune_edges``). After the loop, guards on obstacle clearances
-are moved to the closest approach the validation episodes show to be safe plus a margin
+raise its validation cost (``prune_edges``).
+
+If the loop ends with no student that solves every validation episode and
+``fallback_guard_atoms`` is set, the whole loop runs again with guards of that many atoms
+(smaller guards first). The kept student is then refined on its own closed-loop task loss
+(``refine``, :mod:`nsrl.learn.refine`), and guards on obstacle clearances are moved to the
+closest approach the validation episodes show to be safe plus a margin
 (``clearance_margin``, :mod:`nsrl.learn.clearance`). A checkpoint is written after every
-iteration; :meth:`AdaptiveTeaching.fit` with ``resume=True`` continues from it and ends with
-the same policy as an uninterrupted run.
+iteration (one file per attempt); :meth:`AdaptiveTeaching.fit` with ``resume=True``
+continues from it and ends with the same policy as an uninterrupted run.
 """
 
 from __future__ import annotations
