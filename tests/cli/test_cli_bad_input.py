@@ -117,26 +117,16 @@ def test_real_process_prints_one_line_and_exits_2(bad_files):
     ]
 
 
-@pytest.mark.parametrize(("value", "expected"), [
-    ("0", "--fallback-guard-depth: must be positive, got 0"),
-    ("deep", "--fallback-guard-depth: expected a positive integer or 'off', got 'deep'"),
+@pytest.mark.parametrize(("env", "flag", "value", "expected"), [
+    ("mountain_car", "--fallback-guard-depth", "0", "--fallback-guard-depth: must be positive, got 0"),
+    ("mountain_car", "--fallback-guard-depth", "deep",
+     "--fallback-guard-depth: expected a positive integer or 'off', got 'deep'"),
+    ("car", "--clearance-margin", "-0.1", "--clearance-margin: must be non-negative, got -0.1"),
+    ("car", "--clearance-margin", "wide", "--clearance-margin: expected a number or 'off', got 'wide'"),
 ])
-def test_train_fallback_guard_depth_must_be_positive_or_off(capfd, tmp_path, value, expected):
+def test_train_flags_taking_a_value_or_off_reject_anything_else(capfd, tmp_path, env, flag, value, expected):
     with pytest.raises(SystemExit) as exit_info:
-        main(["train", "mountain_car", "--out", str(tmp_path), "--fallback-guard-depth", value])
-    captured = capfd.readouterr()
-    assert exit_info.value.code == 2
-    lines = captured.err.strip().splitlines()
-    assert len(lines) == 1 and expected in lines[0], captured.err
-
-
-@pytest.mark.parametrize(("value", "expected"), [
-    ("-0.1", "--clearance-margin: must be non-negative, got -0.1"),
-    ("wide", "--clearance-margin: expected a number or 'off', got 'wide'"),
-])
-def test_train_clearance_margin_must_be_a_non_negative_number_or_off(capfd, tmp_path, value, expected):
-    with pytest.raises(SystemExit) as exit_info:
-        main(["train", "car", "--out", str(tmp_path), "--clearance-margin", value])
+        main(["train", env, "--out", str(tmp_path), flag, value])
     captured = capfd.readouterr()
     assert exit_info.value.code == 2
     lines = captured.err.strip().splitlines()

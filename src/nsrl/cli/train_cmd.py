@@ -10,6 +10,7 @@ import platform
 import shlex
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import asdict, replace
 from pathlib import Path
 
@@ -82,28 +83,26 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _margin(text: str) -> float | str:
-    if text == "off":
-        return "off"
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number or 'off', got {text!r}") from None
-    if not value >= 0:
-        raise argparse.ArgumentTypeError(f"must be non-negative, got {text}")
-    return value
+def _or_off(convert: Callable[[str], float], noun: str, valid: Callable[[float], bool],
+            requirement: str) -> Callable[[str], float | str]:
+    """An argparse type for a flag that takes a value or 'off' (returned as the string)."""
+
+    def parse(text: str) -> float | str:
+        if text == "off":
+            return "off"
+        try:
+            value = convert(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {noun} or 'off', got {text!r}") from None
+        if not valid(value):
+            raise argparse.ArgumentTypeError(f"must be {requirement}, got {text}")
+        return value
+
+    return parse
 
 
-def _depth_or_off(text: str) -> int | str:
-    if text == "off":
-        return text
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer or 'off', got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be positive, got {text}")
-    return value
+_margin = _or_off(float, "a number", lambda v: v >= 0, "non-negative")
+_depth_or_off = _or_off(int, "a positive integer", lambda v: v >= 1, "positive")
 
 
 def config_from_args(args: argparse.Namespace, env: Env) -> AdaptiveConfig:
