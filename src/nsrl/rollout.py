@@ -90,16 +90,18 @@ def evaluate_batch(env: Env, machine: MachineArrays, params: Params, init_states
 
 @partial(jax.jit, static_argnames=("env", "caps", "chunk"))
 def task_losses(env: Env, machine: MachineArrays, params: Params, init_states: jax.Array, caps: EvalCaps,
-                time_weight: float | jax.Array, chunk: int = 200) -> tuple[RolloutOutcome, jax.Array]:
+                time_weight: float | jax.Array, objective_weight: float | jax.Array = 1.0,
+                chunk: int = 200) -> tuple[RolloutOutcome, jax.Array]:
     """Outcomes and closed-loop task losses of one rollout per (params, initial state) pair.
 
     The loss is the teacher's (thesis eq. 5.9, :meth:`nsrl.learn.loopfree.PlanCost.task_loss`)
     measured on the policy's own rollout: summed safety error + final goal error +
-    ``time_weight`` · episode time + the environment's summed per-step objective.
+    ``time_weight`` · episode time + ``objective_weight`` · the environment's summed per-step
+    objective.
     """
     final, objective = _run_batch(env, machine, params, init_states, caps, chunk, with_objective=True)
     outcome = jax.vmap(lambda p, c: _outcome(env, p, c))(params, final)
-    loss = outcome.safety + outcome.goal + time_weight * final.steps * env.dt + objective
+    loss = outcome.safety + outcome.goal + time_weight * final.steps * env.dt + objective_weight * objective
     return outcome, loss
 
 

@@ -140,6 +140,8 @@ def test_train_flags_taking_a_value_or_off_reject_anything_else(capfd, tmp_path,
     ("--steps-per-segment", "0", "--steps-per-segment must be positive, got 0"),
     ("--time-weight", "-0.1", "--time-weight must be a non-negative number, got -0.1"),
     ("--time-weight", "nan", "--time-weight must be a non-negative number, got nan"),
+    ("--objective-weight", "-1", "--objective-weight must be a non-negative number, got -1.0"),
+    ("--objective-weight", "inf", "--objective-weight must be a non-negative number, got inf"),
     ("--refine-generations", "-1", "--refine-generations must be 0 or more, got -1"),
 ])
 def test_train_policy_class_flags_are_validated(capfd, tmp_path, flag, value, expected):

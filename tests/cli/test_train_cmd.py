@@ -34,6 +34,19 @@ def test_fallback_guard_depth_flag():
                    "--fallback-guard-depth", "2").fallback_guard_atoms == 2
 
 
+def test_objective_weight_flag_and_benchmark_defaults():
+    # the swimmer leaves its shaping objective out of the task loss; the others keep it whole
+    assert _config("swimmer", "--out", "unused").objective_weight == 0.0
+    assert _config("quad", "--out", "unused").objective_weight == 1.0
+    assert _config("swimmer", "--out", "unused", "--objective-weight", "0.5").objective_weight == 0.5
+    import pytest
+
+    from nsrl.errors import UserInputError
+    from nsrl.learn.adaptive import AdaptiveConfig
+    with pytest.raises(UserInputError, match="objective weight"):
+        AdaptiveConfig(objective_weight=float("nan")).resolved(make("quad"))
+
+
 def test_refine_generations_flag_sets_the_refinement():
     assert _config("acrobot", "--out", "unused").refine.generations == DEFAULT_REFINE_GENERATIONS == 40
     assert _config("acrobot", "--out", "unused", "--refine-generations", "0").refine.generations == 0

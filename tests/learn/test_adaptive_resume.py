@@ -78,6 +78,23 @@ def test_a_checkpoint_from_before_teacher_methods_resumes_as_a_gradient_run(tmp_
             env, seed=3, checkpoint_dir=cem, resume=True)
 
 
+def test_a_checkpoint_from_before_objective_weights_resumes_with_the_whole_objective(tmp_path, uninterrupted):
+    import json
+
+    from nsrl.errors import UserInputError
+
+    env = make("car")
+    AdaptiveTeaching(replace(TINY, max_iterations=1)).fit(env, seed=3, checkpoint_dir=tmp_path)
+    path = tmp_path / "checkpoint.json"
+    state = json.loads(path.read_text())
+    assert state["config"].pop("objective_weight") == 1.0
+    path.write_text(json.dumps(state))
+    with pytest.raises(UserInputError, match="configuration"):  # it ran with the whole objective
+        AdaptiveTeaching(replace(TINY, objective_weight=0.0)).fit(env, seed=3, checkpoint_dir=tmp_path, resume=True)
+    resumed = AdaptiveTeaching(TINY).fit(env, seed=3, checkpoint_dir=tmp_path, resume=True)
+    assert resumed.machine.to_dict() == uninterrupted.machine.to_dict()
+
+
 def test_a_finished_run_resumes_under_another_clearance_margin(tmp_path):
     # Tightening runs after the loop: a finished checkpoint re-tightens without learning again.
     env = make("car")

@@ -54,11 +54,12 @@ def test_moving_the_vector_in_arrays_matches_compiling_the_rebuilt_machine():
 
 def test_task_losses_add_time_and_the_summed_objective():
     """On the quad (whose objective is the centring term) the closed-loop loss is safety +
-    goal + time weight · time + the objective summed over the steps taken."""
+    goal + time weight · time + objective weight · the objective summed over the steps taken."""
     env = make("quad")
     machine = compile_machine(StateMachine.load("examples/policies/quad_authors.json"))
     params, inits = sample_episodes(env, jax.random.PRNGKey(4), "train", 3)
     outcome, loss = task_losses(env, machine, params, inits, env.caps, 0.5)
+    _, scaled = task_losses(env, machine, params, inits, env.caps, 0.5, 0.25)
     plain = evaluate_batch(env, machine, params, inits, env.caps)
     np.testing.assert_array_equal(np.asarray(outcome.steps), np.asarray(plain.steps))
     from nsrl.rollout import record_rollout
@@ -70,6 +71,7 @@ def test_task_losses_add_time_and_the_summed_objective():
         expected = float(plain.safety[i] + plain.goal[i]) + 0.5 * n * env.dt + objective
         assert objective > 0
         assert float(loss[i]) == pytest.approx(expected, rel=1e-4)
+        assert float(scaled[i]) == pytest.approx(expected - 0.75 * objective, rel=1e-4)
 
 
 def _weak_pump() -> StateMachine:

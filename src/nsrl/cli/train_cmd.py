@@ -53,6 +53,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         help="control steps per plan segment at the longest step")
     policy.add_argument("--time-weight", type=float, default=None, metavar="W",
                         help="weight of the episode time in the teacher's objective (thesis eq. 5.9)")
+    policy.add_argument("--objective-weight", type=float, default=None, metavar="W",
+                        help="weight of the benchmark's per-step shaping objective in the task loss "
+                             "(default: the benchmark's, 0 for the swimmer, 1 elsewhere)")
     p.add_argument("--max-iterations", type=int, default=None, help="teacher–student iterations (default 20)")
     p.add_argument("--teachers", type=int, default=None, help="training initial states per iteration (default 10)")
     p.add_argument("--teacher-restarts", type=int, default=None,
@@ -115,11 +118,13 @@ def config_from_args(args: argparse.Namespace, env: Env) -> AdaptiveConfig:
     for flag, value in positive.items():
         if value is not None and value < 1:
             raise UserInputError(f"{flag} must be positive, got {value}")
-    if args.time_weight is not None and not (math.isfinite(args.time_weight) and args.time_weight >= 0):
-        raise UserInputError(f"--time-weight must be a non-negative number, got {args.time_weight}")
+    for flag, value in {"--time-weight": args.time_weight, "--objective-weight": args.objective_weight}.items():
+        if value is not None and not (math.isfinite(value) and value >= 0):
+            raise UserInputError(f"{flag} must be a non-negative number, got {value}")
     cfg = replace(cfg, **{k: v for k, v in {
         "num_modes": args.modes, "guard_atoms": args.guard_depth, "segments": args.segments,
-        "steps_per_segment": args.steps_per_segment, "time_weight": args.time_weight}.items() if v is not None})
+        "steps_per_segment": args.steps_per_segment, "time_weight": args.time_weight,
+        "objective_weight": args.objective_weight}.items() if v is not None})
     if args.fallback_guard_depth is not None:
         cfg = replace(cfg, fallback_guard_atoms=None if args.fallback_guard_depth == "off"
                       else args.fallback_guard_depth)

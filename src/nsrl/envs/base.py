@@ -61,6 +61,9 @@ class LearnDefaults:
     steps_per_segment: int
     guard_depth: int
     time_weight: float = 0.0
+    #: weight of ``Env.objective`` (the authors' per-step shaping term) in the learner's task
+    #: loss; 1 is the authors' loss, 0 drops the shaping term
+    objective_weight: float = 1.0
     affine_modes: bool = False
     #: ``nsrl train`` settings of this benchmark that differ from the library's: (field of
     #: ``AdaptiveConfig``, value) pairs, ``"teacher.<field>"`` for the teacher's (e.g. its

@@ -348,8 +348,15 @@ class Swimmer(Env):
     # Student refinement is off: its default search scores 1280 candidates on 200 training
     # episodes of 1250 steps: about 16 s each at the 65 µs per episode step of
     # benchmarks/swimmer_step_speed.py, more than five hours in all (an estimate, not run).
+    # The authors' shaping objective is left out of the task loss (objective weight 0,
+    # session 14). The swimmer's head moves backwards for part of every stroke, so the term
+    # charges every unit of progress: the authors' own machine, 8 units in 29 s, collects
+    # 12.3 of it (9.1 backward, 3.3 off-lane), more than the goal error of 8 that staying
+    # still leaves. Without the term, a first teacher iteration ends 3.5–4.5 units short of
+    # the goal instead of 5.4–6.5 (seed 0's four teachers), and seeds 0 and 2 swim both
+    # splits (BENCHMARKS.md, issue 4, session 14).
     learn_defaults = LearnDefaults(
-        num_modes=4, num_segments=20, steps_per_segment=20, guard_depth=2, time_weight=0.0,
+        num_modes=4, num_segments=20, steps_per_segment=20, guard_depth=2, time_weight=0.0, objective_weight=0.0,
         budget=(("num_teachers", 4), ("rho", 4), ("reference_samples", 20), ("validation_rollouts", 20),
                 ("max_iterations", 8), ("prune_edges", False), ("teacher.method", "cem"),
                 ("teacher.restarts", 6), ("teacher.iterations", 10), ("teacher.cem_population", 32),

@@ -32,6 +32,7 @@ continues from it and ends with the same policy as an uninterrupted run.
 from __future__ import annotations
 
 import json
+import math
 import os
 import time
 from collections.abc import Callable
@@ -83,6 +84,10 @@ class AdaptiveConfig:
     #: (``nsrl.envs.mountain_car``). Earlier attempts are recorded in :attr:`FitResult.attempts`.
     fallback_guard_atoms: int | None = None
     time_weight: float | None = None
+    #: weight of the environment's per-step shaping objective (``Env.objective``) in the task
+    #: loss of the teachers, the reference traces and the refinement (``None``: the
+    #: benchmark's ``LearnDefaults.objective_weight``)
+    objective_weight: float | None = None
     max_iterations: int = 20
     reference_samples: int = 100
     rho: int = 10  #: ρ of §5.5.2
@@ -140,10 +145,13 @@ class AdaptiveConfig:
             steps_per_segment=self.steps_per_segment or d.steps_per_segment,
             guard_atoms=self.guard_atoms or d.guard_depth,
             time_weight=d.time_weight if self.time_weight is None else self.time_weight,
+            objective_weight=d.objective_weight if self.objective_weight is None else self.objective_weight,
         )
         student = replace(cfg.student, num_modes=cfg.num_modes, guard_atoms=cfg.guard_atoms)
         if cfg.num_teachers < 1 or cfg.segments < 1 or cfg.steps_per_segment < 1 or cfg.max_iterations < 1:
             raise UserInputError("teachers, segments, steps per segment and iterations must be positive")
+        if not (math.isfinite(cfg.objective_weight) and cfg.objective_weight >= 0):
+            raise UserInputError(f"the objective weight must be a non-negative number, got {cfg.objective_weight}")
         if cfg.clearance_margin is not None and not cfg.clearance_margin >= 0:
             raise UserInputError(f"the clearance margin must be non-negative, got {cfg.clearance_margin}")
         fallback = cfg.fallback_guard_atoms
@@ -366,7 +374,8 @@ class _Run:
             refs, _ = sample_references(
                 env, arrays, jnp.asarray(self.student.action_std, arrays.mode_bias.dtype),
                 jnp.asarray(self.student.guard_std, arrays.mode_bias.dtype), params, inits, k_refs,
-                s, self.ref_steps_per_mode, cfg.reference_samples, cfg.rho, cfg.teacher.lam, cfg.time_weight)
+                s, self.ref_steps_per_mode, cfg.reference_samples, cfg.rho, cfg.teacher.lam, cfg.time_weight,
+                cfg.objective_weight)
             warm = plan_from_segments(refs.actions, refs.durations, cfg.steps_per_segment, env.max_dt)
             warm_valid = jnp.isfinite(refs.log_weight)
         else:
@@ -384,7 +393,7 @@ class _Run:
         warm_valid = jnp.concatenate([warm_valid, prev_valid], axis=1)
 
         result = optimize_teachers(env, params, inits, warm, warm_valid, refs, k_teacher, cfg.teacher,
-                                   cfg.steps_per_segment, cfg.time_weight)
+                                   cfg.steps_per_segment, cfg.time_weight, cfg.objective_weight)
         self.teacher_plans = result.plans
         replays, ext = jax.vmap(lambda pl, p, x: replay_plan(
             env, pl, p, x, cfg.steps_per_segment, self.horizon, cfg.student.extension))(result.plans, params, inits)
@@ -477,7 +486,7 @@ class _Run:
         search = sample_episodes(self.env, jax.random.fold_in(key, 0), "train", cfg.episodes)
         accept = sample_episodes(self.env, jax.random.fold_in(key, 2), "train", cfg.accept_episodes)
         return refine_machine(self.env, machine, cfg, jax.random.fold_in(key, 1), self.cfg.time_weight,
-                              search, accept)
+                              search, accept, objective_weight=self.cfg.objective_weight)
 
     def tighten(self, machine: StateMachine, margin: float) -> tuple[StateMachine, list[TightenedGuard]]:
         """Clearance tightening on this run's validation episodes (training split)."""
@@ -554,6 +563,7 @@ class _Run:
         after_loop = {"max_iterations": None, "clearance_margin": None, "refine": None}
         saved = dict(state.get("config") or {}, **after_loop)
         saved.setdefault("fallback_guard_atoms", None)  # written before fallbacks existed
+        saved.setdefault("objective_weight", 1.0)  # written before the weight existed: the full objective
         wanted = dict(json.loads(json.dumps(self.cfg.to_dict())), **after_loop)
         teacher = saved.get("teacher")
         if isinstance(teacher, dict) and "method" not in teacher:

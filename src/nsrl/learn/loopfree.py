@@ -58,9 +58,9 @@ class PlanCost(NamedTuple):
     time: jax.Array
     objective: jax.Array
 
-    def task_loss(self, time_weight: float) -> jax.Array:
+    def task_loss(self, time_weight: float, objective_weight: float = 1.0) -> jax.Array:
         """L(τ) of thesis eq. 5.4: safety + goal error (+ the benchmark's time and shaping terms)."""
-        return self.safety + self.goal + time_weight * self.time + self.objective
+        return self.safety + self.goal + time_weight * self.time + objective_weight * self.objective
 
 
 def plan_cost(env: Env, plan: Plan, params: Params, init_state: jax.Array,

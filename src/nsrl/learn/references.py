@@ -27,10 +27,12 @@ def _log_normal(z: jax.Array) -> jax.Array:
     return -0.5 * (z ** 2 + _LOG_2PI)
 
 
-@partial(jax.jit, static_argnames=("env", "segments", "steps_per_mode", "samples", "rho", "time_weight"))
+@partial(jax.jit, static_argnames=("env", "segments", "steps_per_mode", "samples", "rho", "time_weight",
+                                   "objective_weight"))
 def sample_references(env: Env, machine: MachineArrays, action_std: jax.Array, guard_std: jax.Array,
                       params: Params, inits: jax.Array, key: jax.Array, segments: int, steps_per_mode: int,
-                      samples: int, rho: int, lam: float, time_weight: float) -> tuple[References, jax.Array]:
+                      samples: int, rho: int, lam: float, time_weight: float,
+                      objective_weight: float = 1.0) -> tuple[References, jax.Array]:
     """Top-ρ student traces per initial state; also returns the noise-free rollout's loss (K,)."""
     k_count = inits.shape[0]
     n_modes = machine.num_modes
@@ -85,7 +87,7 @@ def sample_references(env: Env, machine: MachineArrays, action_std: jax.Array, g
         state, *_rest = final
         seg_actions, seg_steps, logp, safety, objective = final[7], final[8], final[9], final[10], final[11]
         time = jnp.sum(seg_steps) * env.dt
-        loss = safety + env.goal_error(state, p) + time_weight * time + objective
+        loss = safety + env.goal_error(state, p) + time_weight * time + objective_weight * objective
         loss = jnp.where(jnp.isfinite(loss), loss, jnp.inf)
         return seg_actions, seg_steps * env.dt, logp, loss
 

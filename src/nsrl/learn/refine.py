@@ -153,13 +153,14 @@ def with_parameters(machine: StateMachine, vector: np.ndarray) -> StateMachine:
 
 
 def _mean_losses(env: Env, base: MachineArrays, layout: _Layout, vectors: jax.Array, params: Params,
-                 inits: jax.Array, caps: EvalCaps, time_weight: float,
+                 inits: jax.Array, caps: EvalCaps, time_weight: float, objective_weight: float,
                  failure_cost: float) -> tuple[jax.Array, jax.Array]:
     """Mean refinement loss (task loss + failure cost) and success rate of each parameter
     vector (rows) on the given episodes."""
 
     def one(vector: jax.Array) -> tuple[jax.Array, jax.Array]:
-        outcome, loss = task_losses(env, _with_vector(base, layout, vector), params, inits, caps, time_weight)
+        outcome, loss = task_losses(env, _with_vector(base, layout, vector), params, inits, caps, time_weight,
+                                    objective_weight)
         succeeded = outcome.success.astype(loss.dtype)
         loss = jnp.where(jnp.isfinite(loss), loss + failure_cost * (1.0 - succeeded), NON_FINITE_LOSS)
         return jnp.mean(loss), jnp.mean(succeeded)
@@ -169,17 +170,19 @@ def _mean_losses(env: Env, base: MachineArrays, layout: _Layout, vectors: jax.Ar
 
 def refine_machine(env: Env, machine: StateMachine, cfg: RefineConfig, key: jax.Array, time_weight: float,
                    search: tuple[Params, jax.Array], accept: tuple[Params, jax.Array],
-                   caps: EvalCaps | None = None) -> RefineResult:
+                   caps: EvalCaps | None = None, objective_weight: float = 1.0) -> RefineResult:
     """Cross-entropy search of ``machine``'s continuous parameters (module docstring).
 
     ``search`` holds the training episodes every candidate is scored on, ``accept`` the
-    separate training episodes that decide whether a candidate replaces ``machine``.
+    separate training episodes that decide whether a candidate replaces ``machine``;
+    ``time_weight`` and ``objective_weight`` weigh the task loss as the teacher's do.
     """
     caps = caps or env.caps
     layout = _layout(machine)
     base = compile_machine(machine)
     dtype = base.mode_bias.dtype
-    losses = jax.jit(lambda v, p, x: _mean_losses(env, base, layout, v, p, x, caps, time_weight, cfg.failure_cost))
+    losses = jax.jit(lambda v, p, x: _mean_losses(env, base, layout, v, p, x, caps, time_weight, objective_weight,
+                                                  cfg.failure_cost))
     initial = jnp.asarray(layout.initial, dtype)
     mean = layout.initial.copy()
     std = np.where(layout.is_action, cfg.action_std,

@@ -123,10 +123,11 @@ class TeacherResult(NamedTuple):
 
 
 def _objective(env: Env, plan: Plan, params: Params, init: jax.Array, refs: References,
-               steps_per_segment: int, time_weight: float, lam: float) -> tuple[jax.Array, jax.Array]:
+               steps_per_segment: int, time_weight: float, objective_weight: float,
+               lam: float) -> tuple[jax.Array, jax.Array]:
     """Thesis eq. 5.9 for one teacher (to minimise): λ·L(τ) − log p(τ | π, x); also returns L."""
     cost = plan_cost(env, plan, params, init, steps_per_segment)
-    loss = cost.task_loss(time_weight)
+    loss = cost.task_loss(time_weight, objective_weight)
     max_seg = steps_per_segment * env.max_dt
     durations = steps_per_segment * plan_step_sizes(plan, env.max_dt)
     logp = log_student_likelihood(plan_actions(plan), durations, refs.actions, refs.durations,
@@ -141,22 +142,22 @@ def random_plans(key: jax.Array, shape: tuple[int, ...], segments: int, actions:
                 jax.random.normal(kz, shape + (segments,)))
 
 
-@partial(jax.jit, static_argnames=("env", "config", "steps_per_segment", "time_weight"))
+@partial(jax.jit, static_argnames=("env", "config", "steps_per_segment", "time_weight", "objective_weight"))
 def optimize_teachers(env: Env, params: Params, inits: jax.Array, warm: Plan, warm_valid: jax.Array,
                       refs: References, key: jax.Array, config: TeacherConfig, steps_per_segment: int,
-                      time_weight: float) -> TeacherResult:
+                      time_weight: float, objective_weight: float = 1.0) -> TeacherResult:
     """Solve eq. 5.9 for K initial states at once.
 
     ``warm`` holds W candidate starting plans per state (student references, the previous
     teacher), used where ``warm_valid``; the other ``restarts − W`` starts are screened
-    random plans.
+    random plans. ``objective_weight`` scales the environment's per-step objective in L.
     """
     k = inits.shape[0]
     segments, n_actions = warm.u.shape[-2], warm.u.shape[-1]
     n_warm = warm.u.shape[1]
     n_random = config.restarts - n_warm
     cost_fn = partial(_objective, env, steps_per_segment=steps_per_segment,
-                      time_weight=time_weight, lam=config.lam)
+                      time_weight=time_weight, objective_weight=objective_weight, lam=config.lam)
 
     # Screening: the best of `screen` random plans per random restart, by exact objective.
     key_screen, key_fill = jax.random.split(key)
@@ -189,7 +190,8 @@ def optimize_teachers(env: Env, params: Params, inits: jax.Array, warm: Plan, wa
         horizon = int(round(segments * steps_per_segment * env.max_dt / env.dt))
 
         def base_objective(plan, p, x, r):
-            loss = base_step_cost(env, plan, p, x, steps_per_segment, horizon).task_loss(time_weight)
+            loss = base_step_cost(env, plan, p, x, steps_per_segment, horizon).task_loss(
+                time_weight, objective_weight)
             logp = log_student_likelihood(
                 plan_actions(plan), steps_per_segment * plan_step_sizes(plan, env.max_dt), r.actions,
                 r.durations, r.log_weight, steps_per_segment * env.max_dt)
