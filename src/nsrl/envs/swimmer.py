@@ -353,8 +353,8 @@ class Swimmer(Env):
     # charges every unit of progress: the authors' own machine, 8 units in 29 s, collects
     # 12.3 of it (9.1 backward, 3.3 off-lane), more than the goal error of 8 that staying
     # still leaves. Without the term, seed 0's first teachers end 3.86 units short of the
-    # goal on average instead of 5.96, every seed of 0–4 fits its training split, and
-    # seeds 0 and 2 swim the test split (BENCHMARKS.md, issue 4, session 14).
+    # goal on average instead of 5.96, seeds 0–4 and 6 fit their training split, and
+    # seeds 0, 2 and 6 swim the test split (BENCHMARKS.md, issue 4, session 14).
     learn_defaults = LearnDefaults(
         num_modes=4, num_segments=20, steps_per_segment=20, guard_depth=2, time_weight=0.0, objective_weight=0.0,
         budget=(("num_teachers", 4), ("rho", 4), ("reference_samples", 20), ("validation_rollouts", 20),
