@@ -350,7 +350,7 @@ class Swimmer(Env):
     # benchmarks/swimmer_step_speed.py, more than five hours in all (an estimate, not run).
     # The authors' shaping objective is left out of the task loss (objective weight 0,
     # session 14). The swimmer's head moves backwards for part of every stroke, so the term
-    # charges every unit of progress: the authors' own machine, 8 units in 29 s, collects
+    # charges every unit of progress: the authors' own machine, 8 units in 30 s, collects
     # 12.3 of it (9.1 backward, 3.3 off-lane), more than the goal error of 8 that staying
     # still leaves. Without the term, seed 0's first teachers end 3.86 units short of the
     # goal on average instead of 5.96, seeds 0–4 and 6 fit their training split, and
