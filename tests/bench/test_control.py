@@ -135,6 +135,7 @@ def test_bar_chart_marks_missing_runs():
     (["--seeds", "x"], "--seeds: expected integers"),
     (["--episodes", "0"], "--episodes must be positive"),
     (["--budget", "ppo:smoke"], "which --methods does not run"),
+    (["--jobs", "0"], "--jobs must be a positive integer"),
 ])
 def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, argv, message):
     assert main(["bench", "control", "--out", str(tmp_path), *argv]) == 2
@@ -156,3 +157,21 @@ def test_an_interrupted_run_is_resumed_from_its_checkpoint(smoke_run, tmp_path):
     out, _ = smoke_run
     first = json.loads((out / "mountain_car" / "adaptive" / "seed0" / "policy.json").read_text())
     assert json.loads((tmp_path / "policy.json").read_text())["modes"] == first["modes"]
+
+
+def test_parallel_jobs_learn_the_sequential_policies_in_request_order(smoke_run, tmp_path):
+    # Two worker processes: pendulum is the longer run by the authors' times and starts
+    # first, but the table keeps the requested order, and the mountain-car policy is the
+    # one the sequential smoke run learned.
+    argv = ["bench", "control", "--envs", "mountain_car", "pendulum", "--seeds", "0", "--budget", "smoke",
+            "--episodes", "20", "--out", str(tmp_path), "--jobs", "2", "--no-plots"]
+    assert main(argv) == 0
+    rows = json.loads((tmp_path / "results.json").read_text())["results"]
+    assert [(r["env"], r["cached"]) for r in rows] == [("mountain_car", False), ("pendulum", False)]
+    out, _ = smoke_run
+    sequential = json.loads((out / "mountain_car" / "adaptive" / "seed0" / "policy.json").read_text())
+    parallel = json.loads((tmp_path / "mountain_car" / "adaptive" / "seed0" / "policy.json").read_text())
+    assert parallel["modes"] == sequential["modes"] and parallel["transitions"] == sequential["transitions"]
+    assert rows[0]["test_success"] == json.loads((out / "results.json").read_text())["results"][0]["test_success"]
+    md = (tmp_path / "results.md").read_text()
+    assert md.index("| mountain_car |") < md.index("| pendulum |")

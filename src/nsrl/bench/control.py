@@ -19,15 +19,23 @@ Each method's run directory is its own cache, so deleting one method's directori
 rerunning the command retrains that method only. State-machine policies also get their plots: the rollout on one train
 and one test setting (trajectory, thesis Figs. 6-2, 6-6, 6-7, 6-12 to 6-15) and the action
 against time.
+
+``jobs`` (``--jobs N``) runs N of the (benchmark, method, seed) runs at once, each in its own
+worker process; the runs are independent, so every policy is the one a run alone would
+learn. Ctrl-C stops the workers, and rerunning the command resumes each unfinished run from
+its checkpoint.
 """
 
 from __future__ import annotations
 
 import datetime
 import json
+import multiprocessing
 import platform
+import signal
 import time
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -123,20 +131,67 @@ def recorded_budget(run_dir: Path) -> str | None:
     return None
 
 
+@dataclass(frozen=True)
+class ControlJob:
+    """One (benchmark, method, seed) of a table: learn (or reuse), evaluate, plot."""
+
+    env: str
+    method: str
+    seed: int
+    run_dir: Path
+    budget: str
+    episodes: int
+    plots: bool
+    out: Path
+
+
+def run_job(job: ControlJob) -> MethodOutcome:
+    """Learn or reuse the policy of ``job``, evaluate it and write its plots."""
+    t0 = time.perf_counter()
+    outcome = METHODS[job.method](job.env, job.seed, job.run_dir, job.budget, job.episodes)
+    outcome.extra["bench_seconds"] = time.perf_counter() - t0
+    outcome.extra.setdefault("budget", job.budget)
+    if job.plots and (job.run_dir / "policy.json").exists():
+        outcome.extra["plots"] = [str(p.relative_to(job.out)) for p in
+                                  write_plots(make(job.env), job.run_dir / "policy.json", job.run_dir)]
+    return outcome
+
+
+def _start_worker() -> None:
+    """Initializer of a ``--jobs`` worker process: the parent alone handles Ctrl-C (it stops
+    the workers; each run resumes from its last checkpoint), and the worker gets the
+    compilation cache and the optional methods that ``nsrl`` itself would have."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    from nsrl.compile_cache import enable
+
+    enable()
+    load_baselines()
+
+
+def _indexed_job(item: tuple[int, ControlJob]) -> tuple[int, MethodOutcome]:
+    return item[0], run_job(item[1])
+
+
 def run_control(envs: Sequence[str], seeds: Sequence[int], methods: Sequence[str], out: Path,
                 episodes: int = 1000, budget: str | Mapping[str, str] = "default", plots: bool = True,
-                log: Callable[[str], None] = print, command: str = "") -> list[MethodOutcome]:
-    """Learn, evaluate and tabulate every (env, method, seed); returns the outcomes.
+                log: Callable[[str], None] = print, command: str = "", jobs: int = 1) -> list[MethodOutcome]:
+    """Learn, evaluate and tabulate every (env, method, seed); returns the outcomes in the
+    order requested.
 
     ``budget``: see the module docstring (one spec, ``METHOD:SPEC`` entries, or a mapping).
+    ``jobs``: runs learned at once, each in its own process (1: one after another, in this
+    process). With several, the benchmarks the authors needed longest for (reference §5.1)
+    start first, so that a long one does not start last; the table keeps the request order.
     """
     if episodes <= 0:
         raise UserInputError(f"--episodes must be positive, got {episodes}")
+    if jobs < 1:
+        raise UserInputError(f"--jobs must be a positive integer, got {jobs}")
     check_request(envs, methods)
     budgets = parse_budgets(budget, methods)
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
-    outcomes: list[MethodOutcome] = []
+    queue: list[ControlJob] = []
     for env_name in envs:
         for method in methods:
             for seed in seeds:
@@ -147,16 +202,25 @@ def run_control(envs: Sequence[str], seeds: Sequence[int], methods: Sequence[str
                     if spec is None:
                         log(f"{env_name} {method} seed {seed}: no finished run in {run_dir} (budget cached), skipped")
                         continue
-                t0 = time.perf_counter()
-                outcome = METHODS[method](env_name, seed, run_dir, spec, episodes)
-                outcome.extra["bench_seconds"] = time.perf_counter() - t0
-                outcome.extra.setdefault("budget", spec)
-                if plots and (run_dir / "policy.json").exists():
-                    outcome.extra["plots"] = [str(p.relative_to(out)) for p in
-                                              write_plots(make(env_name), run_dir / "policy.json", run_dir)]
-                outcomes.append(outcome)
-                log(_line(outcome))
-                write_results(out, outcomes, command, time.perf_counter() - started, budgets)
+                queue.append(ControlJob(env_name, method, seed, run_dir, spec, episodes, plots, out))
+    done: dict[int, MethodOutcome] = {}
+
+    def finished(index: int, outcome: MethodOutcome) -> None:
+        done[index] = outcome
+        log(_line(outcome))
+        write_results(out, [done[i] for i in sorted(done)], command, time.perf_counter() - started, budgets)
+
+    if jobs == 1 or len(queue) <= 1:
+        for index, job in enumerate(queue):
+            finished(index, run_job(job))
+    else:
+        longest_first = sorted(enumerate(queue), key=lambda item: -AUTHORS_SECONDS.get(item[1].env, 0))
+        context = multiprocessing.get_context("spawn")  # JAX's threads do not survive a fork
+        with context.Pool(min(jobs, len(queue)), initializer=_start_worker) as pool:
+            # Leaving the block (Ctrl-C, or a run that raised) terminates the workers.
+            for index, outcome in pool.imap_unordered(_indexed_job, longest_first):
+                finished(index, outcome)
+    outcomes = [done[i] for i in sorted(done)]
     if plots and outcomes:
         for path in write_charts(out, outcomes, envs, methods):
             log(f"wrote {path}")

@@ -26,6 +26,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "direct-opt:time_cap_s=90 adaptive:cached' (cached: tabulate the finished run already "
                         "in OUT, learn nothing)")
     c.add_argument("--out", required=True, help="output directory (run dirs, results.md, results.json)")
+    c.add_argument("--jobs", type=int, default=1, metavar="N",
+                   help="runs learned at once, each in its own process (default: %(default)s; e.g. 2 on a "
+                        "2-core machine; each takes up to about 2.3 GB)")
     c.add_argument("--no-plots", action="store_true")
     c.set_defaults(func=run)
 
@@ -84,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
     command = _command()
     out = Path(args.out)
     run_control(envs, seeds, methods, out, episodes=args.episodes, budget=args.budget,
-                plots=not args.no_plots, command=command)
+                plots=not args.no_plots, command=command, jobs=args.jobs)
     print(f"wrote {out / 'results.md'} and {out / 'results.json'}")
     return 0
 
