@@ -175,3 +175,13 @@ def test_parallel_jobs_learn_the_sequential_policies_in_request_order(smoke_run,
     assert rows[0]["test_success"] == json.loads((out / "results.json").read_text())["results"][0]["test_success"]
     md = (tmp_path / "results.md").read_text()
     assert md.index("| mountain_car |") < md.index("| pendulum |")
+
+
+def test_parallel_jobs_need_methods_registered_on_import(tmp_path, monkeypatch, capsys):
+    # A method registered at run time exists in this process only; the workers say so.
+    monkeypatch.setitem(METHODS, "runtime-only", lambda *args: None)
+    argv = ["bench", "control", "--envs", "mountain_car", "pendulum", "--methods", "runtime-only",
+            "--out", str(tmp_path), "--jobs", "2"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "not registered in this worker process" in err and err.count("\n") == 1

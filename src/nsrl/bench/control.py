@@ -147,6 +147,9 @@ class ControlJob:
 
 def run_job(job: ControlJob) -> MethodOutcome:
     """Learn or reuse the policy of ``job``, evaluate it and write its plots."""
+    if job.method not in METHODS:  # registered in the parent at run time, not on import
+        raise UserInputError(f"method {job.method!r} is not registered in this worker process; "
+                             "--jobs needs methods that register on import (or use --jobs 1)")
     t0 = time.perf_counter()
     outcome = METHODS[job.method](job.env, job.seed, job.run_dir, job.budget, job.episodes)
     outcome.extra["bench_seconds"] = time.perf_counter() - t0
