@@ -147,9 +147,6 @@ class ControlJob:
 
 def run_job(job: ControlJob) -> MethodOutcome:
     """Learn or reuse the policy of ``job``, evaluate it and write its plots."""
-    if job.method not in METHODS:  # registered in the parent at run time, not on import
-        raise UserInputError(f"method {job.method!r} is not registered in this worker process; "
-                             "--jobs needs methods that register on import (or use --jobs 1)")
     t0 = time.perf_counter()
     outcome = METHODS[job.method](job.env, job.seed, job.run_dir, job.budget, job.episodes)
     outcome.extra["bench_seconds"] = time.perf_counter() - t0
@@ -172,7 +169,13 @@ def _start_worker() -> None:
 
 
 def _indexed_job(item: tuple[int, ControlJob]) -> tuple[int, MethodOutcome]:
-    return item[0], run_job(item[1])
+    """A ``--jobs`` worker's task. ``check_request`` ran in the parent, whose registry may
+    hold methods registered at run time that a fresh worker process does not have."""
+    index, job = item
+    if job.method not in METHODS:
+        raise UserInputError(f"method {job.method!r} is not registered in this worker process; "
+                             "--jobs needs methods that register on import (or use --jobs 1)")
+    return index, run_job(job)
 
 
 def run_control(envs: Sequence[str], seeds: Sequence[int], methods: Sequence[str], out: Path,
