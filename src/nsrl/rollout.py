@@ -147,3 +147,16 @@ def record_rollout(env: Env, machine: MachineArrays, params: Params, init_state:
         lambda c, _: _closed_loop_step(env, machine, params, caps, c), carry0, None, length=max_steps)
     states = jnp.concatenate([init_state[None], states], axis=0)
     return Trajectory(states, modes, actions, final.steps, _outcome(env, params, final))
+
+
+def verdict(env: Env, trajectory: Trajectory, max_steps: int) -> str:
+    """One word or phrase for a recorded rollout: ``success``, ``failure``, or, for a rollout
+    that ``max_steps`` cut off before the environment's step cap while still safe (a long
+    infinite episode shown in part), ``safe for the N s shown``."""
+    out = trajectory.outcome
+    if bool(out.success):
+        return "success"
+    cut = int(trajectory.length) >= max_steps and max_steps < env.caps.max_steps
+    if cut and bool(out.finite) and float(out.safety) <= SUCCESS_SAFETY_MAX:
+        return f"safe for the {max_steps * env.dt:g} s shown"
+    return "failure"

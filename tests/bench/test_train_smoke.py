@@ -16,11 +16,17 @@ from nsrl.bench.control import BENCHMARKS
 from nsrl.cli import main
 from nsrl.envs import make
 from nsrl.learn.adaptive import AdaptiveConfig
-from nsrl.programs.statemachine import StateMachine
+from nsrl.programs.statemachine import Guard, StateMachine, Threshold
 
 TINY = ["--max-iterations", "1", "--teachers", "2", "--teacher-restarts", "4", "--teacher-steps", "2",
         "--reference-samples", "4", "--rho", "2", "--validation-rollouts", "4", "--eval-rollouts", "4",
         "--refine-generations", "0", "--no-plots", "--quiet"]  # refinement: tests/cli/test_train_cmd.py
+
+
+def _features_read(guard: Guard) -> set[int]:
+    if isinstance(guard, Threshold):
+        return {guard.feature}
+    return set().union(*(_features_read(child) for child in getattr(guard, "children", ())))
 
 
 # Each run is dominated by compiling the teacher for that benchmark. Measured one at a time on
@@ -48,6 +54,9 @@ def test_tiny_train_run_writes_a_policy_for_the_benchmark(name, tmp_path, capsys
     assert config["steps_per_segment"] == env.learn_defaults.steps_per_segment
     assert config["teacher"]["method"] == AdaptiveConfig.for_env(env).teacher.method
     assert report["iterations"] == 1
+    allowed = AdaptiveConfig.for_env(env).resolved(env).student.guard_features  # the cartpole's: the pole
+    if allowed is not None:
+        assert set().union(*(_features_read(t.guard) for t in machine.transitions)) <= set(allowed)
     for split in ("train", "test"):
         assert report[split]["rollouts"] == 4 and 0.0 <= report[split]["success"] <= 1.0
     assert "success" in capsys.readouterr().out

@@ -123,6 +123,8 @@ def test_real_process_prints_one_line_and_exits_2(bad_files):
      "--fallback-guard-depth: expected a positive integer or 'off', got 'deep'"),
     ("car", "--clearance-margin", "-0.1", "--clearance-margin: must be non-negative, got -0.1"),
     ("car", "--clearance-margin", "wide", "--clearance-margin: expected a number or 'off', got 'wide'"),
+    ("cartpole", "--validation-switches", "0", "--validation-switches: must be positive, got 0"),
+    ("cartpole", "--guard-features", ",", "--guard-features: expected comma-separated feature names or 'all'"),
 ])
 def test_train_flags_taking_a_value_or_off_reject_anything_else(capfd, tmp_path, env, flag, value, expected):
     with pytest.raises(SystemExit) as exit_info:
@@ -143,6 +145,7 @@ def test_train_flags_taking_a_value_or_off_reject_anything_else(capfd, tmp_path,
     ("--objective-weight", "-1", "--objective-weight must be a non-negative number, got -1.0"),
     ("--objective-weight", "inf", "--objective-weight must be a non-negative number, got inf"),
     ("--refine-generations", "-1", "--refine-generations must be 0 or more, got -1"),
+    ("--guard-features", "theta,omega", "unknown guard feature 'omega' for pendulum (features: theta, theta_dot)"),
 ])
 def test_train_policy_class_flags_are_validated(capfd, tmp_path, flag, value, expected):
     assert main(["train", "pendulum", "--out", str(tmp_path), flag, value]) == 2

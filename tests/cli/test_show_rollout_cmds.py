@@ -62,7 +62,7 @@ def test_rollout_prints_the_outcome_and_writes_both_plots(capsys, tmp_path):
 def test_rollout_step_limit(capsys):
     assert main(["rollout", CAR_POLICY, "--param", "d=11.2", "--max-steps", "20"]) == 0
     out = capsys.readouterr().out
-    assert out.startswith("car (d = 11.200): failure")
+    assert out.startswith("car (d = 11.200): safe for the 0.4 s shown")  # cut off, not failed
     assert "time 0.40 s (20 steps)" in out and "ended: step limit reached" in out
 
 

@@ -73,3 +73,15 @@ def test_a_refined_run_reports_the_refinement(tmp_path):
     provenance = StateMachine.load(tmp_path / "policy.json").provenance
     assert provenance["refinement"] == report
     assert provenance["config"]["refine"]["generations"] == 1
+
+
+def test_guard_features_and_validation_switch_flags():
+    # the cartpole's guards read the pole and its validation episodes allow 166 switches
+    default = _config("cartpole", "--out", "unused")
+    assert default.guard_features == ("10theta", "5omega") and default.student.guard_features == (2, 3)
+    assert default.validation_switches == 166
+    cfg = _config("cartpole", "--out", "unused", "--guard-features", "all", "--validation-switches", "off")
+    assert cfg.guard_features is None and cfg.student.guard_features is None and cfg.validation_switches is None
+    cfg = _config("car", "--out", "unused", "--guard-features", "d1,5theta", "--validation-switches", "30")
+    assert cfg.student.guard_features == (2, 3) and cfg.validation_switches == 30
+    assert _config("car", "--out", "unused").student.guard_features is None

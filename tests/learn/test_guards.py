@@ -65,3 +65,20 @@ def test_start_transition_separates_initial_states():
     g = fit.guard.to_guard()
     assert g.feature == 1 and g.op == ">="
     assert all(g.value(list(r)) > 0 for r in x[:2]) and all(g.value(list(r)) < 0 for r in x[2:])
+
+
+def test_guards_read_only_the_allowed_features():
+    rng = np.random.default_rng(1)
+    window, valid, steps = _segments(rng, 40, lambda x: x[:, 1] >= 0.8)
+    # Feature 1 decides the switch; barred from it, the fit uses another feature.
+    fit = fit_transition(window, valid, steps, np.ones(40), np.zeros(40), max_atoms=2, extension=20,
+                         features=(0, 2))
+    atoms = [a for path in fit.guard.paths for a in path]
+    assert atoms and {a.feature for a in atoms} <= {0, 2}
+    free = fit_transition(window, valid, steps, np.ones(40), np.zeros(40), max_atoms=2, extension=20)
+    assert fit.cost > free.cost  # the planted condition is out of reach
+    first = np.stack([rng.normal(0, 1, 30), rng.normal(0, 1, 30)], axis=1)
+    pos = (first[:, 0] > 0).astype(float)
+    start = fit_start_transition(first, pos, 1 - pos, features=(1,))
+    assert start.guard.paths[0][0].feature == 1
+    assert fit_start_transition(first, pos, 1 - pos).guard.paths[0][0].feature == 0

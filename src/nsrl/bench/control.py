@@ -260,7 +260,7 @@ def write_plots(env: Env, policy_path: Path, out_dir: Path) -> list[Path]:
     from nsrl.evaluation import sample_episodes
     from nsrl.programs.executor import compile_machine
     from nsrl.programs.statemachine import StateMachine
-    from nsrl.rollout import record_rollout
+    from nsrl.rollout import record_rollout, verdict
     from nsrl.viz.actions import plot_actions
     from nsrl.viz.data import RolloutData
     from nsrl.viz.figures import save_figure
@@ -272,12 +272,12 @@ def write_plots(env: Env, policy_path: Path, out_dir: Path) -> list[Path]:
     for i, (split, fixed) in enumerate(zip(("train", "test"), PLOT_SETTINGS.get(env.name, ({}, {})))):
         params_b, inits = sample_episodes(env, jax.random.PRNGKey(100 + i), env.resolve_split(split, fixed), 1)
         params = {k: v[0] for k, v in params_b.items()}
-        traj = record_rollout(env, arrays, params, inits[0], env.caps, min(env.caps.max_steps, PLOT_MAX_STEPS))
+        shown = min(env.caps.max_steps, PLOT_MAX_STEPS)
+        traj = record_rollout(env, arrays, params, inits[0], env.caps, shown)
         rollout = RolloutData.from_trajectory(traj, machine, env.dt)
         scalars = {k: float(v) for k, v in params.items() if v.ndim == 0}
-        verdict = "success" if bool(traj.outcome.success) else "failure"
         title = (f"{env.name} [{split}]: " + ", ".join(f"{k} = {v:.4g}" for k, v in scalars.items())
-                 + f" ({verdict})")
+                 + f" ({verdict(env, traj, shown)})")
         written.append(save_figure(plot_scene(env, rollout, params, title=title),
                                    out_dir / f"rollout_{split}.png"))
         written.append(save_figure(plot_actions(rollout, env.action_names, title=title),

@@ -13,7 +13,7 @@ from nsrl.envs.base import GOAL_REACHED_TOL, Env
 from nsrl.errors import UserInputError
 from nsrl.evaluation import check_compatible, sample_episodes
 from nsrl.programs.executor import compile_machine
-from nsrl.rollout import Trajectory, record_rollout
+from nsrl.rollout import Trajectory, record_rollout, verdict
 from nsrl.viz.data import RolloutData, mode_runs
 
 DEFAULT_MAX_STEPS = 20_000
@@ -74,7 +74,7 @@ def describe(env: Env, params: Mapping[str, np.ndarray], trajectory: Trajectory,
     out = trajectory.outcome
     steps = int(trajectory.length)
     return "\n".join([
-        f"{env.name} ({params_text(params)}): {'success' if bool(out.success) else 'failure'}",
+        f"{env.name} ({params_text(params)}): {verdict(env, trajectory, max_steps)}",
         f"  summed safety error {float(out.safety):.4f}, final goal error {float(out.goal):.4f}",
         f"  time {steps * env.dt:.2f} s ({steps} steps), {int(out.switches)} mode entries; "
         f"ended: {_ending(env, trajectory, max_steps)}",
@@ -104,8 +104,7 @@ def run(args: argparse.Namespace) -> int:
         from nsrl.viz.figures import save_figure
         from nsrl.viz.scene import plot_scene
 
-        verdict = "success" if bool(trajectory.outcome.success) else "failure"
-        title = f"{env.name}: {params_text(values, digits=2)} ({verdict})"
+        title = f"{env.name}: {params_text(values, digits=2)} ({verdict(env, trajectory, max_steps)})"
         if args.plot:
             print(f"wrote {save_figure(plot_scene(env, rollout, values, title=title), args.plot)}")
         if args.actions_plot:

@@ -24,7 +24,7 @@ from nsrl.learn.adaptive import AdaptiveConfig, AdaptiveTeaching, FitResult, Ite
 from nsrl.learn.teacher import TEACHER_METHODS
 from nsrl.programs.executor import compile_machine
 from nsrl.programs.statemachine import StateMachine, to_text
-from nsrl.rollout import record_rollout
+from nsrl.rollout import record_rollout, verdict
 
 # Settings whose rollouts are plotted after training (the car's follow thesis Figure 1-1).
 PLOT_SETTINGS: dict[str, list[dict[str, float]]] = {
@@ -48,6 +48,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                         help="if no student solves every validation episode, learn again with guards "
                              "of depth D ('off': no second attempt; default: the benchmark's, 2 for "
                              "the mountain car, off elsewhere)")
+    policy.add_argument("--guard-features", type=_names_or_all, default=None, metavar="NAMES",
+                        help="comma-separated features the switching conditions may read ('all': every "
+                             "feature; default: the benchmark's, the pole's 10theta,5omega for the "
+                             "cartpole, all elsewhere)")
     policy.add_argument("--segments", type=int, default=None, metavar="N", help="segments per teacher plan")
     policy.add_argument("--steps-per-segment", type=int, default=None, metavar="N",
                         help="control steps per plan segment at the longest step")
@@ -70,6 +74,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rho", type=int, default=None, help="reference traces kept per teacher (default 10)")
     p.add_argument("--validation-rollouts", type=int, default=None,
                    help="training episodes the student is validated on each iteration (default 100)")
+    p.add_argument("--validation-switches", type=_depth_or_off, default=None, metavar="N",
+                   help="most mode switches a validation episode may take; a student that needs more "
+                        "chatters ('off': the test caps'; default: the benchmark's, 166 for the cartpole, "
+                        "off elsewhere)")
     p.add_argument("--no-adapt", action="store_true",
                    help="ablation: the teacher is not pulled toward the student (plain imitation, thesis §5.3)")
     p.add_argument("--clearance-margin", type=_margin, default=None, metavar="M",
@@ -108,6 +116,16 @@ _margin = _or_off(float, "a number", lambda v: v >= 0, "non-negative")
 _depth_or_off = _or_off(int, "a positive integer", lambda v: v >= 1, "positive")
 
 
+def _names_or_all(text: str) -> tuple[str, ...] | str:
+    """An argparse type for ``--guard-features``: comma-separated names, or 'all'."""
+    if text == "all":
+        return "all"
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    if not names:
+        raise argparse.ArgumentTypeError(f"expected comma-separated feature names or 'all', got {text!r}")
+    return names
+
+
 def config_from_args(args: argparse.Namespace, env: Env) -> AdaptiveConfig:
     """The benchmark's default configuration (:meth:`AdaptiveConfig.for_env`) with the flags applied."""
     cfg = AdaptiveConfig.for_env(env)
@@ -128,6 +146,11 @@ def config_from_args(args: argparse.Namespace, env: Env) -> AdaptiveConfig:
     if args.fallback_guard_depth is not None:
         cfg = replace(cfg, fallback_guard_atoms=None if args.fallback_guard_depth == "off"
                       else args.fallback_guard_depth)
+    if args.guard_features is not None:
+        cfg = replace(cfg, guard_features=None if args.guard_features == "all" else args.guard_features)
+    if args.validation_switches is not None:
+        cfg = replace(cfg, validation_switches=None if args.validation_switches == "off"
+                      else args.validation_switches)
     if args.max_iterations is not None:
         cfg = replace(cfg, max_iterations=args.max_iterations)
     if args.teachers is not None:
@@ -149,6 +172,7 @@ def config_from_args(args: argparse.Namespace, env: Env) -> AdaptiveConfig:
     if cfg.teacher.restarts <= cfg.rho + 1:
         raise UserInputError(f"--teacher-restarts ({cfg.teacher.restarts}) must exceed rho + 1 ({cfg.rho + 1}): "
                              "rho student references and the previous teacher are warm starts among the restarts")
+    cfg.resolved(env)  # unknown guard features and impossible values fail here, before any work
     return cfg
 
 
@@ -252,12 +276,13 @@ def write_plots(env: Env, machine: StateMachine, result: FitResult, out: Path) -
         split = env.resolve_split("test" if i else "train", fixed)
         params_b, inits = sample_episodes(env, jax.random.PRNGKey(i), split, 1)
         params = {k: v[0] for k, v in params_b.items()}
-        traj = record_rollout(env, arrays, params, inits[0], env.caps, min(env.caps.max_steps, PLOT_MAX_STEPS))
+        shown = min(env.caps.max_steps, PLOT_MAX_STEPS)
+        traj = record_rollout(env, arrays, params, inits[0], env.caps, shown)
         rollout = RolloutData.from_trajectory(traj, machine, env.dt)
         scalars = {k: float(v) for k, v in params.items()}
         label = "_".join(f"{k}{v:g}" for k, v in fixed.items()) or ("train" if i == 0 else "test")
-        verdict = "success" if bool(traj.outcome.success) else "failure"
-        title = f"{env.name}: " + ", ".join(f"{k} = {v:.3g}" for k, v in scalars.items()) + f" ({verdict})"
+        title = (f"{env.name}: " + ", ".join(f"{k} = {v:.3g}" for k, v in scalars.items())
+                 + f" ({verdict(env, traj, shown)})")
         written.append(save_figure(plot_scene(env, rollout, scalars, title=title), out / f"rollout_{label}.png"))
         written.append(save_figure(plot_actions(rollout, env.action_names, title=title), out / f"actions_{label}.png"))
     if result.last_segments is not None and result.last_responsibilities is not None:

@@ -50,7 +50,13 @@ class Cartpole(Env):
     # authors' 50000-step cap (300 s take 30000 steps).
     caps = EvalCaps(max_switches=10_000, steps_per_mode=250, max_steps=50_000)
     learn_defaults = LearnDefaults(
-        num_modes=2, num_segments=40, steps_per_segment=20, guard_depth=2, time_weight=0.01
+        num_modes=2, num_segments=40, steps_per_segment=20, guard_depth=2, time_weight=0.01,
+        # Guards read the pole only: neither its dynamics nor the task depend on the cart's x or
+        # v, so a guard on them encodes a coincidence of the 5 s training episodes (seed 3
+        # switched on x ≤ 0.42, which the cart drifts past at test). Validation episodes allow
+        # the test cap's switch rate, 10000 in 300 s, over their 5 s: 166 switches; students
+        # that chatter past it ran into that cap at test (BENCHMARKS.md, issue 4, session 16).
+        budget=(("guard_features", ("10theta", "5omega")), ("validation_switches", 166)),
     )
 
     def init(self, key: Array, params: Params) -> Array:

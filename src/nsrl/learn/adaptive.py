@@ -107,6 +107,14 @@ class AdaptiveConfig:
     #: validation cost (Occam's razor on the guards: an edge fitted to one stray teacher
     #: segment can make the whole machine cycle)
     prune_edges: bool = True
+    #: names of the features switching conditions may read (``None``: all of the
+    #: environment's). The cartpole's guards read the pole only (``nsrl.envs.cartpole``).
+    guard_features: tuple[str, ...] | None = None
+    #: most mode switches a validation episode (and a refinement episode) may take (``None``:
+    #: the test caps'). A student that switches far more often than its teachers blends its
+    #: modes by chattering, and at the test's longer horizon runs out of the test's switch
+    #: cap; with this budget it fails validation instead, and learning goes on.
+    validation_switches: int | None = None
     #: after the loop, each guard ``f ≤ c`` on one of the environment's clearance features
     #: (``Env.clearance_features``) becomes ``min(c, closest safe c + margin)``, the closest
     #: safe value read from the validation episodes (:mod:`nsrl.learn.clearance`); ``None``:
@@ -147,7 +155,10 @@ class AdaptiveConfig:
             time_weight=d.time_weight if self.time_weight is None else self.time_weight,
             objective_weight=d.objective_weight if self.objective_weight is None else self.objective_weight,
         )
-        student = replace(cfg.student, num_modes=cfg.num_modes, guard_atoms=cfg.guard_atoms)
+        student = replace(cfg.student, num_modes=cfg.num_modes, guard_atoms=cfg.guard_atoms,
+                          guard_features=_feature_indices(env, cfg.guard_features))
+        if cfg.validation_switches is not None and cfg.validation_switches < 1:
+            raise UserInputError(f"validation switches must be positive, got {cfg.validation_switches}")
         if cfg.num_teachers < 1 or cfg.segments < 1 or cfg.steps_per_segment < 1 or cfg.max_iterations < 1:
             raise UserInputError("teachers, segments, steps per segment and iterations must be positive")
         if not (math.isfinite(cfg.objective_weight) and cfg.objective_weight >= 0):
@@ -172,6 +183,19 @@ class AdaptiveConfig:
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+
+def _feature_indices(env: Env, names: tuple[str, ...] | None) -> tuple[int, ...] | None:
+    """Indices of the guard features ``names`` in ``env.feature_names`` (``None``: all)."""
+    if names is None:
+        return None
+    if not names:
+        raise UserInputError("guards must be allowed at least one feature")
+    unknown = [n for n in names if n not in env.feature_names]
+    if unknown:
+        raise UserInputError(f"unknown guard feature {unknown[0]!r} for {env.name} "
+                             f"(features: {', '.join(env.feature_names)})")
+    return tuple(sorted({env.feature_names.index(n) for n in names}))
 
 
 @dataclass
@@ -420,7 +444,7 @@ class _Run:
         best_key: tuple[bool, float] = (True, np.inf)
         for candidate in students:
             outcome = evaluate_batch(env, compile_machine(candidate.machine), self.val_params, self.val_inits,
-                                     env.caps)
+                                     self.validation_caps())
             costs = np.asarray(outcome.safety + outcome.goal, dtype=np.float64)
             costs = np.where(np.isfinite(costs), costs, 1e6)
             steps_per_mode = float(np.asarray(outcome.steps).sum() / max(np.asarray(outcome.switches).sum(), 1))
@@ -451,7 +475,7 @@ class _Run:
 
     def _validation_cost(self, machine: StateMachine, caps: EvalCaps | None = None) -> float:
         outcome = evaluate_batch(self.env, compile_machine(machine), self.val_params, self.val_inits,
-                                 caps or self.env.caps)
+                                 caps or self.validation_caps())
         costs = np.asarray(outcome.safety + outcome.goal, dtype=np.float64)
         return float(np.where(np.isfinite(costs), costs, 1e6).mean())
 
@@ -486,17 +510,25 @@ class _Run:
         search = sample_episodes(self.env, jax.random.fold_in(key, 0), "train", cfg.episodes)
         accept = sample_episodes(self.env, jax.random.fold_in(key, 2), "train", cfg.accept_episodes)
         return refine_machine(self.env, machine, cfg, jax.random.fold_in(key, 1), self.cfg.time_weight,
-                              search, accept, objective_weight=self.cfg.objective_weight)
+                              search, accept, caps=self.validation_caps(), objective_weight=self.cfg.objective_weight)
 
     def tighten(self, machine: StateMachine, margin: float) -> tuple[StateMachine, list[TightenedGuard]]:
         """Clearance tightening on this run's validation episodes (training split)."""
         return tighten_clearance_guards(self.env, machine, self.val_params, self.val_inits, self.trial_caps(), margin)
 
+    def validation_caps(self) -> EvalCaps:
+        """Caps of every validation episode: the test caps, with at most
+        ``validation_switches`` switches where that is set."""
+        caps = self.env.caps
+        if self.cfg.validation_switches is None:
+            return caps
+        return replace(caps, max_switches=min(caps.max_switches, self.cfg.validation_switches))
+
     def trial_caps(self) -> EvalCaps:
         """Caps for pruning trials: a training episode of a finite system needs at most a few
         times the teachers' segments and horizon; a cycling machine is cut off there instead of
         running to the test caps (500 switches on the car). Infinite systems keep their horizon."""
-        caps = self.env.caps
+        caps = self.validation_caps()
         if self.env.infinite:
             return caps
         return EvalCaps(max_switches=min(caps.max_switches, 3 * self.cfg.segments),
@@ -564,6 +596,10 @@ class _Run:
         saved = dict(state.get("config") or {}, **after_loop)
         saved.setdefault("fallback_guard_atoms", None)  # written before fallbacks existed
         saved.setdefault("objective_weight", 1.0)  # written before the weight existed: the full objective
+        saved.setdefault("guard_features", None)  # written before guards could be restricted
+        saved.setdefault("validation_switches", None)  # written before the validation switch budget
+        if isinstance(saved.get("student"), dict):
+            saved["student"].setdefault("guard_features", None)
         wanted = dict(json.loads(json.dumps(self.cfg.to_dict())), **after_loop)
         teacher = saved.get("teacher")
         if isinstance(teacher, dict) and "method" not in teacher:

@@ -21,7 +21,7 @@ cost, which is exact for these atoms. A guard with k atoms pays a factor 1.02^(k
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -108,11 +108,14 @@ def _candidates(x_switch: np.ndarray, x_before: np.ndarray) -> np.ndarray:
 
 
 def fit_transition(window: np.ndarray, valid: np.ndarray, steps: np.ndarray, pos_w: np.ndarray,
-                   neg_w: np.ndarray, max_atoms: int, extension: int, late_cost: float = 1.0) -> EdgeFit:
-    """Algorithm 1 for one transition. ``window`` (N, L, F), weights (N,)."""
+                   neg_w: np.ndarray, max_atoms: int, extension: int, late_cost: float = 1.0,
+                   features: Sequence[int] | None = None) -> EdgeFit:
+    """Algorithm 1 for one transition. ``window`` (N, L, F), weights (N,); atoms read only
+    the feature indices ``features`` (``None``: all)."""
     keep = (pos_w > 1e-6) | (neg_w > 1e-6)
     window, valid, steps, pos_w, neg_w = window[keep], valid[keep], steps[keep], pos_w[keep], neg_w[keep]
     n, length, n_feat = window.shape
+    readable = range(n_feat) if features is None else features
     idx = np.arange(n)
     positives = pos_w > 1e-6
     x_switch = window[idx, steps - 1]  # (N, F)
@@ -142,7 +145,7 @@ def fit_transition(window: np.ndarray, valid: np.ndarray, steps: np.ndarray, pos
                         cur.paths + (prefix + (atom,),))))
         best: tuple[float, PathGuard | None] = (np.inf, None)
         for a_val, b_val, build in moves:
-            for f in range(n_feat):
+            for f in readable:
                 thresholds = _candidates(x_switch[positives, f], x_before[positives, f])
                 xf = window[..., f][None]  # (1, N, L)
                 for op in ("<=", ">="):
@@ -164,15 +167,17 @@ def fit_transition(window: np.ndarray, valid: np.ndarray, steps: np.ndarray, pos
     return EdgeFit(current, current_cost, max(noise, 0.02), mass)
 
 
-def fit_start_transition(first_features: np.ndarray, pos_w: np.ndarray, neg_w: np.ndarray) -> EdgeFit:
-    """A start edge: positive on initial states whose first segment is in the target mode.
+def fit_start_transition(first_features: np.ndarray, pos_w: np.ndarray, neg_w: np.ndarray,
+                         features: Sequence[int] | None = None) -> EdgeFit:
+    """A start edge: positive on initial states whose first segment is in the target mode;
+    its atom reads one of the feature indices ``features`` (``None``: any).
 
     The start pseudo-mode always takes its largest guard, so a hinge with margin 0.1 on the
     initial states suffices (reference §2.3).
     """
-    n_feat = first_features.shape[1]
+    readable = range(first_features.shape[1]) if features is None else features
     best: tuple[float, Atom | None] = (np.inf, None)
-    for f in range(n_feat):
+    for f in readable:
         x = first_features[:, f]
         thresholds = np.unique(np.concatenate([x - START_MARGIN, x + START_MARGIN, x]))
         for op in ("<=", ">="):

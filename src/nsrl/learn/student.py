@@ -37,6 +37,8 @@ class StudentConfig:
     end_edges: bool = False
     extension: int = 100  #: steps a segment is extended to price guards that fire late
     late_cost: float = 1.0  #: price of a step by which a guard fires after the teacher's switch
+    #: indices of the features guards may read (``None``: all)
+    guard_features: tuple[int, ...] | None = None
 
 
 @dataclass
@@ -95,7 +97,8 @@ def fit_student(env: Env, data: SegmentData, config: StudentConfig, rng: np.rand
             if pos.sum() < config.min_edge_mass:
                 continue
             fits[(i, j)] = fit_transition(data.window, data.window_valid, data.steps, pos, neg,
-                                          config.guard_atoms, config.extension, config.late_cost)
+                                          config.guard_atoms, config.extension, config.late_cost,
+                                          config.guard_features)
 
     # Start edges, from each teacher's first segment (the start pseudo-mode takes the argmax).
     firsts = data.first_index >= 0
@@ -105,7 +108,8 @@ def fit_student(env: Env, data: SegmentData, config: StudentConfig, rng: np.rand
     for j in range(m):
         if start_mass[j] >= config.min_edge_mass or j == int(np.argmax(start_mass)):
             pos = tw * first_resp[:, j]
-            fits[(m, j)] = fit_start_transition(data.first_features[firsts], pos, tw * (1 - first_resp[:, j]))
+            fits[(m, j)] = fit_start_transition(data.first_features[firsts], pos, tw * (1 - first_resp[:, j]),
+                                                config.guard_features)
 
     machine = _to_machine(env, modes, fits, m)
     guard_std = np.full((m + 1, m + 1), 0.02)
