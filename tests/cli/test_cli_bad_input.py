@@ -146,6 +146,8 @@ def test_train_flags_taking_a_value_or_off_reject_anything_else(capfd, tmp_path,
     ("--objective-weight", "inf", "--objective-weight must be a non-negative number, got inf"),
     ("--refine-generations", "-1", "--refine-generations must be 0 or more, got -1"),
     ("--guard-features", "theta,omega", "unknown guard feature 'omega' for pendulum (features: theta, theta_dot)"),
+    ("--learn-param", "mass", "--learn-param 'mass': expected NAME=VALUE or NAME=LOW:HIGH"),
+    ("--learn-param", "weight=2", "unknown parameter 'weight' for env 'pendulum'"),
 ])
 def test_train_policy_class_flags_are_validated(capfd, tmp_path, flag, value, expected):
     assert main(["train", "pendulum", "--out", str(tmp_path), flag, value]) == 2

@@ -69,3 +69,11 @@ def test_infinite_goal_is_time_left_and_safety_is_the_angle_limit(env):
     assert float(env.goal_error(jnp.array([0.0, 0.0, 0.0, 0.0, 5.2]), params)) == 0.0
     assert float(env.safety_error(jnp.array([9.0, 3.0, 0.2, 0.0, 0.0]), params)) == 0.0  # no cart limit
     assert float(env.safety_error(jnp.array([0.0, 0.0, -0.26, 0.0, 0.0]), params)) == pytest.approx(0.05)
+
+
+def test_the_angle_limit_is_an_episode_parameter(env):
+    state = jnp.array([0.0, 0.0, 0.18, 0.0, 0.0])
+    base = {"length": jnp.float32(0.5), "duration": jnp.float32(5.0)}
+    assert float(env.safety_error(state, base)) == 0.0  # 0.21 rad without the parameter
+    assert float(env.safety_error(state, {**base, "angle_limit": jnp.float32(0.21)})) == 0.0
+    assert float(env.safety_error(state, {**base, "angle_limit": jnp.float32(0.16)})) == pytest.approx(0.02, abs=1e-6)

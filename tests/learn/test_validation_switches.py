@@ -1,10 +1,12 @@
-"""The validation switch budget of adaptive teaching (``AdaptiveConfig.validation_switches``)."""
+"""What learning validates on: the switch budget (``AdaptiveConfig.validation_switches``) and
+the learning episodes' parameters (``AdaptiveConfig.learn_params``)."""
 
 from __future__ import annotations
 
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from nsrl.envs import make
@@ -66,3 +68,24 @@ def test_a_budget_below_one_switch_is_refused():
     env = make("cartpole")
     with pytest.raises(UserInputError, match="validation switches must be positive"):
         AdaptiveConfig(validation_switches=0).resolved(env)
+
+
+def test_learning_episodes_take_the_learn_params_and_evaluation_keeps_the_split():
+    env = make("cartpole")
+    cfg = AdaptiveConfig.for_env(env).resolved(env)
+    assert cfg.learn_params == (("angle_limit", 0.16),)
+    run = _Run(env, replace(cfg, validation_rollouts=10), seed=0)
+    np.testing.assert_allclose(np.asarray(run.val_params["angle_limit"]), 0.16)
+    assert env.splits["train"]["angle_limit"] == env.splits["test"]["angle_limit"] == (0.21, 0.21)
+    # A machine that swings to about 0.14 rad passes the 0.21 limit and fails the 0.16 one
+    # only where it swings wider; the authors' machine (0.106 rad at most) passes both.
+    authors = StateMachine.load(AUTHORS)
+    assert run._validation_cost(authors) < 0.1
+    plain = _Run(env, replace(cfg, validation_rollouts=10, learn_params=()), seed=0)
+    np.testing.assert_allclose(np.asarray(plain.val_params["angle_limit"]), 0.21)
+
+
+def test_an_unknown_learning_parameter_is_refused():
+    env = make("cartpole")
+    with pytest.raises(UserInputError, match="unknown parameter 'angle'"):
+        AdaptiveConfig(learn_params=(("angle", 0.1),)).resolved(env)

@@ -79,7 +79,8 @@ def test_dual_derivatives_enclose_the_true_slopes():
 
 @pytest.mark.parametrize("env_name, ranges, mode_count", [
     ("pendulum", {"mass": (2.0, 2.2), "theta0": (3.0, 3.1), "theta_dot0": (-0.3, 0.2)}, 2),
-    ("cartpole", {"length": (0.5, 0.5), "duration": (5.0, 5.0), "x0": (-0.05, 0.05), "v0": (-0.05, 0.05),
+    ("cartpole", {"length": (0.5, 0.5), "duration": (5.0, 5.0), "angle_limit": (0.21, 0.21),
+                  "x0": (-0.05, 0.05), "v0": (-0.05, 0.05),
                   "theta0": (-0.05, 0.05), "omega0": (-0.05, 0.05)}, 2),
     ("mountain_car", {"power": (3e-4, 5e-4), "x0": (-0.6, -0.5), "v0": (-0.004, 0.004)}, 2),
     ("car", {"d": (11.0, 12.0), "x0": (0.96, 1.04), "theta0": (1.53, 1.61)}, 3),

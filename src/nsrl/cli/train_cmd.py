@@ -17,6 +17,7 @@ from pathlib import Path
 import jax
 
 from nsrl import __version__
+from nsrl.cli.common import parse_param
 from nsrl.envs import Env, make
 from nsrl.errors import UserInputError
 from nsrl.evaluation import evaluate, sample_episodes
@@ -78,6 +79,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="most mode switches a validation episode may take; a student that needs more "
                         "chatters ('off': the test caps'; default: the benchmark's, 166 for the cartpole, "
                         "off elsewhere)")
+    p.add_argument("--learn-param", action="append", metavar="NAME=VALUE|NAME=LOW:HIGH",
+                   help="fix or re-range an episode parameter while learning (teachers, validation, "
+                        "refinement; repeatable); the reported training success keeps the training split "
+                        "(default: the benchmark's, angle_limit=0.16 for the cartpole, none elsewhere; "
+                        "'none' drops the benchmark's)")
     p.add_argument("--no-adapt", action="store_true",
                    help="ablation: the teacher is not pulled toward the student (plain imitation, thesis §5.3)")
     p.add_argument("--clearance-margin", type=_margin, default=None, metavar="M",
@@ -126,6 +132,13 @@ def _names_or_all(text: str) -> tuple[str, ...] | str:
     return names
 
 
+def _learn_param(text: str) -> tuple[str, float | tuple[float, float]]:
+    try:
+        return parse_param(text)
+    except UserInputError as exc:
+        raise UserInputError(str(exc).replace("--param", "--learn-param", 1)) from None
+
+
 def config_from_args(args: argparse.Namespace, env: Env) -> AdaptiveConfig:
     """The benchmark's default configuration (:meth:`AdaptiveConfig.for_env`) with the flags applied."""
     cfg = AdaptiveConfig.for_env(env)
@@ -151,6 +164,9 @@ def config_from_args(args: argparse.Namespace, env: Env) -> AdaptiveConfig:
     if args.validation_switches is not None:
         cfg = replace(cfg, validation_switches=None if args.validation_switches == "off"
                       else args.validation_switches)
+    if args.learn_param:
+        cfg = replace(cfg, learn_params=() if args.learn_param == ["none"] else tuple(
+            _learn_param(text) for text in args.learn_param))
     if args.max_iterations is not None:
         cfg = replace(cfg, max_iterations=args.max_iterations)
     if args.teachers is not None:

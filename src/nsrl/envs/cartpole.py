@@ -32,7 +32,9 @@ X, V, THETA, OMEGA, TIME = range(5)
 
 class Cartpole(Env):
     """State (x, v, θ, ω, time); parameters ``length`` (half the pole's length, as
-    Gymnasium's ``length``) and ``duration`` (seconds to survive); raw action ``a`` (F = 2a)."""
+    Gymnasium's ``length``), ``duration`` (seconds to survive) and ``angle_limit`` (the
+    largest safe |θ|, 0.21 rad in both splits; the learner tightens it); raw action ``a``
+    (F = 2a)."""
 
     name = "cartpole"
     gym_id = "nsrl/Cartpole-v0"
@@ -43,8 +45,8 @@ class Cartpole(Env):
     max_dt = 0.1 / 10.0  # dt_scale 10
     infinite = True
     splits: Mapping[str, Mapping[str, tuple[float, float]]] = {
-        "train": {"length": (0.5, 0.5), "duration": (5.0, 5.0)},
-        "test": {"length": (1.0, 1.0), "duration": (300.0, 300.0)},
+        "train": {"length": (0.5, 0.5), "duration": (5.0, 5.0), "angle_limit": (MAX_ANGLE, MAX_ANGLE)},
+        "test": {"length": (1.0, 1.0), "duration": (300.0, 300.0), "angle_limit": (MAX_ANGLE, MAX_ANGLE)},
     }
     # 10000 mode switches, 50 steps · test_dt_scale 5 per mode (reference §3.9), the
     # authors' 50000-step cap (300 s take 30000 steps).
@@ -55,8 +57,11 @@ class Cartpole(Env):
         # v, so a guard on them encodes a coincidence of the 5 s training episodes (seed 3
         # switched on x ≤ 0.42, which the cart drifts past at test). Validation episodes allow
         # the test cap's switch rate, 10000 in 300 s, over their 5 s: 166 switches; students
-        # that chatter past it ran into that cap at test (BENCHMARKS.md, issue 4, session 16).
-        budget=(("guard_features", ("10theta", "5omega")), ("validation_switches", 166)),
+        # that chatter past it ran into that cap at test. Learning keeps a margin of 0.05 rad
+        # to the angle limit: machines that swing to within it of 0.21 rad on the short pole
+        # swung past 0.21 on the long one (BENCHMARKS.md, issue 4, session 16).
+        budget=(("guard_features", ("10theta", "5omega")), ("validation_switches", 166),
+                ("learn_params", (("angle_limit", 0.16),))),
     )
 
     def init(self, key: Array, params: Params) -> Array:
@@ -78,7 +83,7 @@ class Cartpole(Env):
         return jnp.stack([state[X], state[V], 10.0 * state[THETA], 5.0 * state[OMEGA]])
 
     def safety_error(self, state: Array, params: Params) -> Array:
-        return jax.nn.relu(jnp.abs(state[THETA]) - MAX_ANGLE)
+        return jax.nn.relu(jnp.abs(state[THETA]) - params.get("angle_limit", MAX_ANGLE))
 
     def goal_error_components(self, state: Array, params: Params) -> Array:
         return jax.nn.relu(params["duration"] - state[TIME])[None]

@@ -115,6 +115,11 @@ class AdaptiveConfig:
     #: modes by chattering, and at the test's longer horizon runs out of the test's switch
     #: cap; with this budget it fails validation instead, and learning goes on.
     validation_switches: int | None = None
+    #: episode parameters fixed while learning (teachers, validation, pruning, refinement) in
+    #: place of the training split's, e.g. ``(("angle_limit", 0.16),)``: the cartpole learns
+    #: with a 0.05 rad margin to its 0.21 rad limit. The reported training success uses the
+    #: training split itself.
+    learn_params: tuple[tuple[str, float], ...] = ()
     #: after the loop, each guard ``f ≤ c`` on one of the environment's clearance features
     #: (``Env.clearance_features``) becomes ``min(c, closest safe c + margin)``, the closest
     #: safe value read from the validation episodes (:mod:`nsrl.learn.clearance`); ``None``:
@@ -157,6 +162,7 @@ class AdaptiveConfig:
         )
         student = replace(cfg.student, num_modes=cfg.num_modes, guard_atoms=cfg.guard_atoms,
                           guard_features=_feature_indices(env, cfg.guard_features))
+        env.resolve_split("train", dict(cfg.learn_params))  # unknown parameters fail here
         if cfg.validation_switches is not None and cfg.validation_switches < 1:
             raise UserInputError(f"validation switches must be positive, got {cfg.validation_switches}")
         if cfg.num_teachers < 1 or cfg.segments < 1 or cfg.steps_per_segment < 1 or cfg.max_iterations < 1:
@@ -356,8 +362,10 @@ class _Run:
         self.max_segment_steps = int(round(cfg.steps_per_segment * env.max_dt / env.dt))
         self.ref_steps_per_mode = min(env.caps.steps_per_mode, self.max_segment_steps)
         self.horizon = cfg.segments * self.max_segment_steps
+        #: the episodes learning draws from: the training split with ``learn_params`` in place
+        self.learn_split = env.resolve_split("train", dict(cfg.learn_params))
         self.val_params, self.val_inits = sample_episodes(
-            env, jax.random.fold_in(self.key, 10_000_000), "train", cfg.validation_rollouts)
+            env, jax.random.fold_in(self.key, 10_000_000), self.learn_split, cfg.validation_rollouts)
         # Resumable state.
         self.iteration = 0
         self.since_restart = 0
@@ -382,13 +390,14 @@ class _Run:
 
         # Teachers' initial states: fresh training draws, or the worst validation episodes.
         if self.worst is None:
-            params, inits = sample_episodes(env, k_states, "train", cfg.num_teachers)
+            params, inits = sample_episodes(env, k_states, self.learn_split, cfg.num_teachers)
         else:
             n_worst = cfg.num_teachers if cfg.worst_teachers is None else min(cfg.worst_teachers, cfg.num_teachers)
             params = jax.tree_util.tree_map(lambda a: a[self.worst[:n_worst]], self.val_params)
             inits = self.val_inits[self.worst[:n_worst]]
             if n_worst < cfg.num_teachers:
-                fresh_params, fresh_inits = sample_episodes(env, k_states, "train", cfg.num_teachers - n_worst)
+                fresh_params, fresh_inits = sample_episodes(env, k_states, self.learn_split,
+                                                            cfg.num_teachers - n_worst)
                 params = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), params, fresh_params)
                 inits = jnp.concatenate([inits, fresh_inits])
 
@@ -507,8 +516,8 @@ class _Run:
         one to accept on (:mod:`nsrl.learn.refine`)."""
         key = jax.random.fold_in(self.key, 20_000_000)
         cfg = self.cfg.refine
-        search = sample_episodes(self.env, jax.random.fold_in(key, 0), "train", cfg.episodes)
-        accept = sample_episodes(self.env, jax.random.fold_in(key, 2), "train", cfg.accept_episodes)
+        search = sample_episodes(self.env, jax.random.fold_in(key, 0), self.learn_split, cfg.episodes)
+        accept = sample_episodes(self.env, jax.random.fold_in(key, 2), self.learn_split, cfg.accept_episodes)
         return refine_machine(self.env, machine, cfg, jax.random.fold_in(key, 1), self.cfg.time_weight,
                               search, accept, caps=self.validation_caps(), objective_weight=self.cfg.objective_weight)
 
@@ -598,6 +607,7 @@ class _Run:
         saved.setdefault("objective_weight", 1.0)  # written before the weight existed: the full objective
         saved.setdefault("guard_features", None)  # written before guards could be restricted
         saved.setdefault("validation_switches", None)  # written before the validation switch budget
+        saved.setdefault("learn_params", [])  # written before learning could change the training split
         if isinstance(saved.get("student"), dict):
             saved["student"].setdefault("guard_features", None)
         wanted = dict(json.loads(json.dumps(self.cfg.to_dict())), **after_loop)

@@ -1,8 +1,9 @@
 """Verification model of the cartpole (reference §3.5), restating ``nsrl.envs.cartpole``.
 
 Gymnasium's cart-pole equations with explicit Euler, force ``2a`` clipped to ±10 N, half
-pole length and required duration as parameters, time as the last state component; safety
-``|θ| ≤ 0.21``; goal error = time still to survive.
+pole length, required duration and angle limit as parameters, time as the last state
+component; safety ``|θ| ≤ angle_limit`` (0.21 in both splits); goal error = time still to
+survive.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ class CartpoleModel(VerificationModel):
     state_names = ("x", "v", "theta", "omega", "time")
     feature_names = ("x", "v", "10theta", "5omega")
     action_names = ("force",)
-    param_names = ("length", "duration")
+    param_names = ("length", "duration", "angle_limit")
     init_names = ("x0", "v0", "theta0", "omega0")
     dt = sim.Cartpole.dt
     state_scale = (1.0, 1.0, 0.1, 0.2, 1.0)  # the features' scales
@@ -47,7 +48,7 @@ class CartpoleModel(VerificationModel):
         return [state[0], state[1], 10.0 * state[2], 5.0 * state[3]]
 
     def safety_margins(self, ops, state: Sequence[Number], params: Mapping[str, Number]) -> list[Number]:
-        return [ops.abs(state[2]) - sim.MAX_ANGLE]
+        return [ops.abs(state[2]) - params["angle_limit"]]
 
     def goal_components(self, ops, state: Sequence[Number], params: Mapping[str, Number]) -> list[Number]:
         return [ops.relu(params["duration"] - state[4])]
