@@ -119,7 +119,7 @@ class AdaptiveConfig:
     #: place of the training split's, e.g. ``(("angle_limit", 0.16),)``: the cartpole learns
     #: with a 0.05 rad margin to its 0.21 rad limit. The reported training success uses the
     #: training split itself.
-    learn_params: tuple[tuple[str, float], ...] = ()
+    learn_params: tuple[tuple[str, float | tuple[float, float]], ...] = ()
     #: after the loop, each guard ``f ≤ c`` on one of the environment's clearance features
     #: (``Env.clearance_features``) becomes ``min(c, closest safe c + margin)``, the closest
     #: safe value read from the validation episodes (:mod:`nsrl.learn.clearance`); ``None``:
@@ -522,7 +522,7 @@ class _Run:
                               search, accept, caps=self.validation_caps(), objective_weight=self.cfg.objective_weight)
 
     def tighten(self, machine: StateMachine, margin: float) -> tuple[StateMachine, list[TightenedGuard]]:
-        """Clearance tightening on this run's validation episodes (training split)."""
+        """Clearance tightening on this run's validation episodes (the learning split)."""
         return tighten_clearance_guards(self.env, machine, self.val_params, self.val_inits, self.trial_caps(), margin)
 
     def validation_caps(self) -> EvalCaps:
