@@ -85,7 +85,7 @@ def test_guard_features_and_validation_switch_flags():
     cfg = _config("car", "--out", "unused", "--guard-features", "d1,5theta", "--validation-switches", "30")
     assert cfg.student.guard_features == (2, 3) and cfg.validation_switches == 30
     assert _config("car", "--out", "unused").student.guard_features is None
-    assert _config("cartpole", "--out", "unused").learn_params == (("angle_limit", 0.16),)
+    assert _config("cartpole", "--out", "unused").learn_params == (("angle_limit", 0.13),)
     assert _config("cartpole", "--out", "unused", "--learn-param", "none").learn_params == ()
     assert _config("cartpole", "--out", "unused", "--learn-param", "angle_limit=0.18",
                    "--learn-param", "length=0.4:0.6").learn_params == (("angle_limit", 0.18), ("length", (0.4, 0.6)))

@@ -73,12 +73,11 @@ def test_a_budget_below_one_switch_is_refused():
 def test_learning_episodes_take_the_learn_params_and_evaluation_keeps_the_split():
     env = make("cartpole")
     cfg = AdaptiveConfig.for_env(env).resolved(env)
-    assert cfg.learn_params == (("angle_limit", 0.16),)
+    assert cfg.learn_params == (("angle_limit", 0.13),)
     run = _Run(env, replace(cfg, validation_rollouts=10), seed=0)
-    np.testing.assert_allclose(np.asarray(run.val_params["angle_limit"]), 0.16)
+    np.testing.assert_allclose(np.asarray(run.val_params["angle_limit"]), 0.13)
     assert env.splits["train"]["angle_limit"] == env.splits["test"]["angle_limit"] == (0.21, 0.21)
-    # A machine that swings to about 0.14 rad passes the 0.21 limit and fails the 0.16 one
-    # only where it swings wider; the authors' machine (0.106 rad at most) passes both.
+    # The authors' machine swings to 0.106 rad at most, so it passes within the margin too.
     authors = StateMachine.load(AUTHORS)
     assert run._validation_cost(authors) < 0.1
     plain = _Run(env, replace(cfg, validation_rollouts=10, learn_params=()), seed=0)

@@ -82,7 +82,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--learn-param", action="append", metavar="NAME=VALUE|NAME=LOW:HIGH",
                    help="fix or re-range an episode parameter while learning (teachers, validation, "
                         "refinement; repeatable); the reported training success keeps the training split "
-                        "(default: the benchmark's, angle_limit=0.16 for the cartpole, none elsewhere; "
+                        "(default: the benchmark's, angle_limit=0.13 for the cartpole, none elsewhere; "
                         "'none' drops the benchmark's)")
     p.add_argument("--no-adapt", action="store_true",
                    help="ablation: the teacher is not pulled toward the student (plain imitation, thesis §5.3)")

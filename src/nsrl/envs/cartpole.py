@@ -57,11 +57,12 @@ class Cartpole(Env):
         # v, so a guard on them encodes a coincidence of the 5 s training episodes (seed 3
         # switched on x ≤ 0.42, which the cart drifts past at test). Validation episodes allow
         # the test cap's switch rate, 10000 in 300 s, over their 5 s: 166 switches; students
-        # that chatter past it ran into that cap at test. Learning keeps a margin of 0.05 rad
+        # that chatter past it ran into that cap at test. Learning keeps a margin of 0.08 rad
         # to the angle limit: machines that swing to within it of 0.21 rad on the short pole
-        # swung past 0.21 on the long one (BENCHMARKS.md, issue 4, session 16).
+        # swung past 0.21 on the long one, by up to half as much again (BENCHMARKS.md,
+        # issue 4, sessions 16 and 17).
         budget=(("guard_features", ("10theta", "5omega")), ("validation_switches", 166),
-                ("learn_params", (("angle_limit", 0.16),))),
+                ("learn_params", (("angle_limit", 0.13),))),
     )
 
     def init(self, key: Array, params: Params) -> Array:

@@ -116,8 +116,8 @@ class AdaptiveConfig:
     #: cap; with this budget it fails validation instead, and learning goes on.
     validation_switches: int | None = None
     #: episode parameters fixed while learning (teachers, validation, pruning, refinement) in
-    #: place of the training split's, e.g. ``(("angle_limit", 0.16),)``: the cartpole learns
-    #: with a 0.05 rad margin to its 0.21 rad limit. The reported training success uses the
+    #: place of the training split's, e.g. ``(("angle_limit", 0.13),)``: the cartpole learns
+    #: with a 0.08 rad margin to its 0.21 rad limit. The reported training success uses the
     #: training split itself.
     learn_params: tuple[tuple[str, float | tuple[float, float]], ...] = ()
     #: after the loop, each guard ``f ≤ c`` on one of the environment's clearance features
