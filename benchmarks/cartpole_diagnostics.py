@@ -26,15 +26,14 @@ THETA = 2
 
 
 def largest_angle(env, machine: MachineArrays, split: str, episodes: int, max_steps: int, second_half: bool) -> float:
-    """The largest |θ| over ``episodes`` rollouts of ``split`` (draw 1)."""
+    """The largest |θ| over ``episodes`` rollouts of ``split`` (draw 1), recorded in one batch."""
     params, inits = sample_episodes(env, jax.random.PRNGKey(1), split, episodes)
-    largest = 0.0
-    for i in range(episodes):
-        trajectory = record_rollout(env, machine, jax.tree_util.tree_map(lambda a: a[i], params), inits[i],
-                                    env.caps, max_steps)
-        theta = np.abs(np.asarray(trajectory.states[: int(trajectory.length) + 1, THETA]))
-        largest = max(largest, float(theta[len(theta) // 2:].max() if second_half else theta.max()))
-    return largest
+    record = jax.jit(jax.vmap(lambda p, x: record_rollout(env, machine, p, x, env.caps, max_steps)))
+    trajectories = record(params, inits)
+    theta = np.abs(np.asarray(trajectories.states[..., THETA]))  # (episodes, max_steps + 1)
+    lengths = np.asarray(trajectories.length)
+    return max(float(row[(length + 1) // 2 if second_half else 0: length + 1].max())
+               for row, length in zip(theta, lengths))
 
 
 def main(paths: list[str]) -> None:

@@ -11,24 +11,25 @@ from nsrl.errors import UserInputError
 from nsrl.programs.statemachine import StateMachine
 
 
-def parse_param(text: str) -> tuple[str, float | tuple[float, float]]:
-    """``name=value`` or ``name=low:high`` → ``(name, value or (low, high))``."""
+def parse_param(text: str, flag: str = "--param") -> tuple[str, float | tuple[float, float]]:
+    """``name=value`` or ``name=low:high`` → ``(name, value or (low, high))``; errors name
+    ``flag``, the option the text came from."""
     if "=" not in text:
-        raise UserInputError(f"--param {text!r}: expected NAME=VALUE or NAME=LOW:HIGH")
+        raise UserInputError(f"{flag} {text!r}: expected NAME=VALUE or NAME=LOW:HIGH")
     name, _, value = text.partition("=")
     try:
         if ":" in value:
             low, high = (float(v) for v in value.split(":", 1))
             if not (math.isfinite(low) and math.isfinite(high)) or low > high:
-                raise UserInputError(f"--param {text!r}: impossible range")
+                raise UserInputError(f"{flag} {text!r}: impossible range")
             return name.strip(), (low, high)
         number = float(value)
     except UserInputError:  # a ValueError too, but already the right message
         raise
     except ValueError:
-        raise UserInputError(f"--param {text!r}: {value!r} is not a number") from None
+        raise UserInputError(f"{flag} {text!r}: {value!r} is not a number") from None
     if not math.isfinite(number):
-        raise UserInputError(f"--param {text!r}: value must be finite")
+        raise UserInputError(f"{flag} {text!r}: value must be finite")
     return name.strip(), number
 
 

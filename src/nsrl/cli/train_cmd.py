@@ -132,13 +132,6 @@ def _names_or_all(text: str) -> tuple[str, ...] | str:
     return names
 
 
-def _learn_param(text: str) -> tuple[str, float | tuple[float, float]]:
-    try:
-        return parse_param(text)
-    except UserInputError as exc:
-        raise UserInputError(str(exc).replace("--param", "--learn-param", 1)) from None
-
-
 def config_from_args(args: argparse.Namespace, env: Env) -> AdaptiveConfig:
     """The benchmark's default configuration (:meth:`AdaptiveConfig.for_env`) with the flags applied."""
     cfg = AdaptiveConfig.for_env(env)
@@ -166,7 +159,7 @@ def config_from_args(args: argparse.Namespace, env: Env) -> AdaptiveConfig:
                       else args.validation_switches)
     if args.learn_param:
         cfg = replace(cfg, learn_params=() if args.learn_param == ["none"] else tuple(
-            _learn_param(text) for text in args.learn_param))
+            parse_param(text, "--learn-param") for text in args.learn_param))
     if args.max_iterations is not None:
         cfg = replace(cfg, max_iterations=args.max_iterations)
     if args.teachers is not None:
