@@ -89,3 +89,37 @@ def test_guard_features_and_validation_switch_flags():
     assert _config("cartpole", "--out", "unused", "--learn-param", "none").learn_params == ()
     assert _config("cartpole", "--out", "unused", "--learn-param", "angle_limit=0.18",
                    "--learn-param", "length=0.4:0.6").learn_params == (("angle_limit", 0.18), ("length", (0.4, 0.6)))
+
+
+def test_best_of_flag_and_its_report(tmp_path):
+    """``--best-of 2`` learns twice; eval.json and the provenance list both runs, one kept."""
+    import json
+
+    import pytest
+
+    from nsrl.cli import main
+    from nsrl.errors import UserInputError
+    from nsrl.programs.statemachine import StateMachine
+
+    assert _config("mountain_car", "--out", "unused").best_of == 1
+    assert _config("mountain_car", "--out", "unused", "--best-of", "3").best_of == 3
+    with pytest.raises(UserInputError, match="--best-of must be positive"):
+        _config("mountain_car", "--out", "unused", "--best-of", "0")
+    tiny = ["--max-iterations", "1", "--teachers", "2", "--teacher-restarts", "4", "--teacher-steps", "2",
+            "--reference-samples", "4", "--rho", "2", "--validation-rollouts", "8", "--eval-rollouts", "4",
+            "--refine-generations", "0", "--no-plots", "--quiet"]
+    assert main(["train", "mountain_car", "--out", str(tmp_path), *tiny, "--best-of", "2"]) == 0
+    report = json.loads((tmp_path / "eval.json").read_text())
+    assert [r["run"] for r in report["runs"]] == [0, 1]
+    assert [r["kept"] for r in report["runs"]].count(True) == 1
+    assert "selection" in report["seconds"]
+    assert StateMachine.load(tmp_path / "policy.json").provenance["runs"] == report["runs"]
+
+
+
+def test_the_acrobot_keeps_the_best_of_four_runs_of_velocity_guards():
+    cfg = _config("acrobot", "--out", "unused")
+    assert cfg.guard_features == ("theta1_dot", "theta2_dot") and cfg.student.guard_features == (3, 4)
+    assert cfg.best_of == 4
+    assert _config("acrobot", "--out", "unused", "--best-of", "1", "--guard-features", "all").best_of == 1
+    assert _config("pendulum", "--out", "unused").best_of == 1

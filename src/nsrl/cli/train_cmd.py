@@ -52,7 +52,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     policy.add_argument("--guard-features", type=_names_or_all, default=None, metavar="NAMES",
                         help="comma-separated features the switching conditions may read ('all': every "
                              "feature; default: the benchmark's, the pole's 10theta,5omega for the "
-                             "cartpole, all elsewhere)")
+                             "cartpole, the joint velocities theta1_dot,theta2_dot for the acrobot, all "
+                             "elsewhere)")
     policy.add_argument("--segments", type=int, default=None, metavar="N", help="segments per teacher plan")
     policy.add_argument("--steps-per-segment", type=int, default=None, metavar="N",
                         help="control steps per plan segment at the longest step")
@@ -94,6 +95,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "on its own closed-loop task loss over training episodes; kept only if, on 1000 other "
                         "training episodes, it lowers that loss and succeeds as often (default: the benchmark's, "
                         "40; 0 for the car and the swimmer; 0 turns it off)")
+    p.add_argument("--best-of", type=int, default=None, metavar="N",
+                   help="independent learning runs (seeds SEED, SEED + 1000000, ...); the machine with the "
+                        "lowest refinement loss on 1000 fresh training episodes is kept (default: the "
+                        "benchmark's, 4 for the acrobot, 1 elsewhere)")
     p.add_argument("--eval-rollouts", type=int, default=1000, help="rollouts per split in eval.json")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -138,7 +143,8 @@ def config_from_args(args: argparse.Namespace, env: Env) -> AdaptiveConfig:
     positive = {"--modes": args.modes, "--guard-depth": args.guard_depth, "--segments": args.segments,
                 "--steps-per-segment": args.steps_per_segment, "--reference-samples": args.reference_samples,
                 "--rho": args.rho, "--validation-rollouts": args.validation_rollouts,
-                "--teacher-restarts": args.teacher_restarts, "--teacher-steps": args.teacher_steps}
+                "--teacher-restarts": args.teacher_restarts, "--teacher-steps": args.teacher_steps,
+                "--best-of": args.best_of}
     for flag, value in positive.items():
         if value is not None and value < 1:
             raise UserInputError(f"{flag} must be positive, got {value}")
@@ -162,6 +168,8 @@ def config_from_args(args: argparse.Namespace, env: Env) -> AdaptiveConfig:
             parse_param(text, "--learn-param") for text in args.learn_param))
     if args.max_iterations is not None:
         cfg = replace(cfg, max_iterations=args.max_iterations)
+    if args.best_of is not None:
+        cfg = replace(cfg, best_of=args.best_of)
     if args.teachers is not None:
         cfg = replace(cfg, num_teachers=args.teachers)
     if args.no_adapt:
@@ -218,6 +226,9 @@ def run(args: argparse.Namespace) -> int:
               f"{r.loss_after:.4f}, success {r.success_before:.3f} -> {r.success_after:.3f}")
     for guard in result.tightened:
         print(f"clearance tightened {guard.describe()}")
+    for r in result.runs:
+        print(f"run {r.run} (seed {r.seed}): selection loss {r.selection_loss:.4f}, success "
+              f"{r.selection_success:.3f}, {r.iterations} iterations{' (kept)' if r.kept else ''}")
     t0 = time.perf_counter()
     for split in ("train", "test"):
         summary = evaluate(env, machine, split, args.eval_rollouts, seed=1)
@@ -225,11 +236,13 @@ def run(args: argparse.Namespace) -> int:
         print(summary.to_text())
     report["eval_seconds"] = time.perf_counter() - t0
     (out / "eval.json").write_text(json.dumps(report, indent=2) + "\n")
-    iterations = len(result.history) + sum(len(a.history) for a in result.attempts)
+    iterations = (sum(r.iterations for r in result.runs) if result.runs
+                  else len(result.history) + sum(len(a.history) for a in result.attempts))
     print(f"learned in {learn_seconds:.1f} s over {iterations} iterations "
           f"(teacher {result.seconds['teacher']:.1f} s, student {result.seconds['student']:.1f} s, "
           f"validation {result.seconds['validation']:.1f} s, refinement {result.seconds['refinement']:.1f} s, "
           f"tightening {result.seconds['tightening']:.1f} s"
+          + (f", selection {result.seconds['selection']:.1f} s over {len(result.runs)} runs" if result.runs else "")
           + (f"; {result.seconds_before_resume:.1f} s of it before the resume" if args.resume else "")
           + f"); wrote {out / 'policy.json'}, {out / 'eval.json'}")
     if not args.no_plots:
@@ -244,7 +257,7 @@ def _fit(env: Env, cfg: AdaptiveConfig, args: argparse.Namespace, out: Path) -> 
         return learner.fit(env, args.seed, checkpoint_dir=out, resume=args.resume)
     from tqdm import tqdm
 
-    bar = tqdm(total=cfg.max_iterations, desc=f"train {env.name}", unit="iter", file=sys.stderr)
+    bar = tqdm(total=cfg.max_iterations * cfg.best_of, desc=f"train {env.name}", unit="iter", file=sys.stderr)
 
     def progress(record: IterationRecord) -> None:
         bar.set_postfix(teacher_loss=f"{record.teacher_loss:.3f}", student_cost=f"{record.student_cost:.1f}",

@@ -79,8 +79,16 @@ class Acrobot(Env):
     # 50 mode switches, 50 steps · test_dt_scale 2 per mode; the switch and mode caps bind
     # long before the authors' 50000-step cap.
     caps = EvalCaps(max_switches=50, steps_per_mode=100, max_steps=50_000)
+    # Guards read the joint velocities only, and the best of four learning runs is kept.
+    # The elbow's torque adds energy when it has the sign of the swing's velocity, so a
+    # switch on the velocities follows the swing's phase at any amplitude, while an angle
+    # threshold is an amplitude that heavy links reach late. Whether a machine generalizes
+    # still depends on its run's seed, with either guards; on held-out seeds 20–29 the best
+    # of four velocity runs met the test target on 6 seeds, the single run on all features on
+    # 1 (mean 0.972 against 0.928; BENCHMARKS.md, issue 4, session 18).
     learn_defaults = LearnDefaults(
-        num_modes=2, num_segments=8, steps_per_segment=20, guard_depth=2, time_weight=0.01
+        num_modes=2, num_segments=8, steps_per_segment=20, guard_depth=2, time_weight=0.01,
+        budget=(("guard_features", ("theta1_dot", "theta2_dot")), ("best_of", 4)),
     )
 
     def init(self, key: Array, params: Params) -> Array:

@@ -24,8 +24,10 @@ If the loop ends with no student that solves every validation episode and
 (smaller guards first). The kept student is then refined on its own closed-loop task loss
 (``refine``, :mod:`nsrl.learn.refine`), and guards on obstacle clearances are moved to the
 closest approach the validation episodes show to be safe plus a margin
-(``clearance_margin``, :mod:`nsrl.learn.clearance`). A checkpoint is written after every
-iteration (one file per attempt); :meth:`AdaptiveTeaching.fit` with ``resume=True``
+(``clearance_margin``, :mod:`nsrl.learn.clearance`). With ``best_of`` above 1 this whole
+pipeline runs that many times with different seeds, and the machine with the lowest
+refinement loss on fresh training episodes is kept. A checkpoint is written after every
+iteration (one file per attempt and run); :meth:`AdaptiveTeaching.fit` with ``resume=True``
 continues from it and ends with the same policy as an uninterrupted run.
 """
 
@@ -51,7 +53,7 @@ from nsrl.learn.clearance import TightenedGuard, tighten_clearance_guards
 from nsrl.learn.em import ModeGaussians
 from nsrl.learn.loopfree import Plan, plan_actions, plan_from_segments, replay_plan
 from nsrl.learn.references import sample_references
-from nsrl.learn.refine import RefineConfig, RefineResult, refine_machine
+from nsrl.learn.refine import RefineConfig, RefineResult, mean_refinement_loss, refine_machine
 from nsrl.learn.segments import SegmentData, collect_segments
 from nsrl.learn.student import Student, StudentConfig, candidate_inits, fit_student, prune_unreachable
 from nsrl.learn.teacher import TeacherConfig, empty_references, optimize_teachers, random_plans
@@ -66,6 +68,8 @@ CHECKPOINT_VERSION = 1
 #: issue 4, session 12).
 DEFAULT_REFINE_GENERATIONS = 40
 MIN_MODE_STEPS = 3.0  #: mean control steps per mode entry below which a student chatters
+#: run ``r`` of :attr:`AdaptiveConfig.best_of` learns with seed ``seed + RUN_SEED_STRIDE · r``
+RUN_SEED_STRIDE = 1_000_000
 
 
 @dataclass(frozen=True)
@@ -132,6 +136,14 @@ class AdaptiveConfig:
     #: Off here (``generations=0``); :meth:`for_env`, the configuration of ``nsrl train``,
     #: turns it on. A post-processing step, so a checkpoint resumes under any value.
     refine: RefineConfig = field(default_factory=RefineConfig)
+    #: independent learning runs, each the whole pipeline above with its own seed
+    #: (:data:`RUN_SEED_STRIDE`); the run whose machine has the lowest refinement loss (task
+    #: loss with the time weight, plus the failure cost) on fresh training episodes is kept.
+    #: Random restarts, for classes whose outcome depends on the seed: the acrobot keeps the
+    #: best of four (``nsrl.envs.acrobot``). The training loss is only a partial guide to
+    #: which machine generalizes: there, the kept machine still fell to 0.857 at test on one
+    #: of ten held-out seeds (BENCHMARKS.md, issue 4, session 18).
+    best_of: int = 1
 
     @classmethod
     def for_env(cls, env: Env) -> "AdaptiveConfig":
@@ -169,6 +181,8 @@ class AdaptiveConfig:
             raise UserInputError("teachers, segments, steps per segment and iterations must be positive")
         if not (math.isfinite(cfg.objective_weight) and cfg.objective_weight >= 0):
             raise UserInputError(f"the objective weight must be a non-negative number, got {cfg.objective_weight}")
+        if cfg.best_of < 1:
+            raise UserInputError(f"the number of learning runs must be positive, got {cfg.best_of}")
         if cfg.clearance_margin is not None and not cfg.clearance_margin >= 0:
             raise UserInputError(f"the clearance margin must be non-negative, got {cfg.clearance_margin}")
         fallback = cfg.fallback_guard_atoms
@@ -240,6 +254,23 @@ class AttemptRecord:
                 "seconds": sum(r.seconds for r in self.history)}
 
 
+@dataclass(frozen=True)
+class RunRecord:
+    """One of the independent learning runs of :attr:`AdaptiveConfig.best_of`, scored on the
+    selection episodes."""
+
+    run: int
+    seed: int
+    selection_loss: float  #: mean refinement loss on the selection episodes
+    selection_success: float
+    iterations: int
+    seconds: dict[str, float]
+    kept: bool
+
+    def summary(self) -> dict[str, Any]:
+        return asdict(self)
+
+
 @dataclass
 class FitResult:
     machine: StateMachine  # the best deterministic student, unreachable modes pruned, refined, clearances tightened
@@ -259,6 +290,10 @@ class FitResult:
     #: guard atoms of the returned machine's class, and the attempts given up before it
     guard_atoms: int | None = None
     attempts: tuple[AttemptRecord, ...] = ()
+    #: every learning run of :attr:`AdaptiveConfig.best_of` (empty for a single run); this
+    #: result is the kept one's, its ``seconds`` include the others'
+    runs: tuple[RunRecord, ...] = ()
+    seconds_selection: float = 0.0
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready facts of the run for reports and provenance: iterations, the best one,
@@ -267,11 +302,12 @@ class FitResult:
             f.name: getattr(self.refinement, f.name) for f in fields(self.refinement) if f.name != "machine"}
         return {"iterations": len(self.history), "best_iteration": self.best_iteration,
                 "guard_atoms": self.guard_atoms, "earlier_attempts": [a.summary() for a in self.attempts],
-                "tightened_guards": [asdict(g) for g in self.tightened], "refinement": refinement}
+                "tightened_guards": [asdict(g) for g in self.tightened], "refinement": refinement,
+                "runs": [r.summary() for r in self.runs]}
 
     @property
-    def seconds(self) -> dict[str, float]:
-        """Wall time by stage; the iterations of earlier attempts count too."""
+    def own_seconds(self) -> dict[str, float]:
+        """Wall time by stage of this run alone; the iterations of earlier attempts count too."""
         records = [r for a in self.attempts for r in a.history] + list(self.history)
         return {
             "teacher": sum(r.seconds_teacher for r in records),
@@ -280,6 +316,14 @@ class FitResult:
             "refinement": self.seconds_refinement,
             "tightening": self.seconds_tightening,
         }
+
+    @property
+    def seconds(self) -> dict[str, float]:
+        """Wall time by stage, over every learning run (:attr:`runs`) and their selection."""
+        if not self.runs:
+            return self.own_seconds
+        total = {stage: sum(r.seconds[stage] for r in self.runs) for stage in self.own_seconds}
+        return {**total, "selection": self.seconds_selection}
 
 
 ProgressCallback = Callable[[IterationRecord], None]
@@ -299,20 +343,53 @@ class AdaptiveTeaching:
     # ------------------------------------------------------------------------------ run
     def fit(self, env: Env, seed: int = 0, checkpoint_dir: str | Path | None = None, resume: bool = False,
             callback: ProgressCallback | None = None) -> FitResult:
-        """Learn a state machine for ``env``; returns the best student found."""
+        """Learn a state machine for ``env``; returns the best student found (of the best
+        run, when :attr:`AdaptiveConfig.best_of` > 1)."""
         cfg = self.config.resolved(env)
         if resume and (checkpoint_dir is None or not (Path(checkpoint_dir) / "checkpoint.json").exists()):
             raise UserInputError(f"--resume: no checkpoint in {checkpoint_dir}")
-        stages = cfg.attempts()
         if checkpoint_dir is not None and not resume:
-            for stale in Path(checkpoint_dir).glob("checkpoint_guard*"):  # a fallback of an earlier run
-                stale.unlink()
+            # fallback attempts and further runs of an earlier run in the same directory
+            for pattern in ("checkpoint_guard*", "checkpoint_run*"):
+                for stale in Path(checkpoint_dir).glob(pattern):
+                    stale.unlink()
+        results = []
+        for run_index in range(cfg.best_of):
+            prefix = "checkpoint" if run_index == 0 else f"checkpoint_run{run_index}"
+            results.append(self._fit_run(env, cfg, seed + RUN_SEED_STRIDE * run_index, checkpoint_dir, prefix,
+                                         resume, callback))
+        if len(results) == 1:
+            return results[0][0]
+        t0 = time.perf_counter()
+        scores = [self._selection_score(env, cfg, seed, run, result.machine) for result, run in results]
+        kept = min(range(len(results)), key=lambda i: (scores[i][0], i))
+        records = tuple(RunRecord(i, seed + RUN_SEED_STRIDE * i, scores[i][0], scores[i][1],
+                                  len(result.history) + sum(len(a.history) for a in result.attempts),
+                                  result.own_seconds, i == kept) for i, (result, _) in enumerate(results))
+        return replace(results[kept][0], runs=records, seconds_selection=time.perf_counter() - t0,
+                       seconds_before_resume=sum(result.seconds_before_resume for result, _ in results))
+
+    @staticmethod
+    def _selection_score(env: Env, cfg: AdaptiveConfig, seed: int, run: "_Run",
+                         machine: StateMachine) -> tuple[float, float]:
+        """Mean refinement loss and success of ``machine`` on the selection episodes: fresh
+        draws of the learning split, the same for every run of ``seed``."""
+        params, inits = sample_episodes(env, jax.random.fold_in(jax.random.PRNGKey(seed), 30_000_000),
+                                        run.learn_split, cfg.refine.accept_episodes)
+        return mean_refinement_loss(env, machine, params, inits, run.validation_caps(), cfg.time_weight,
+                                    cfg.objective_weight, cfg.refine.failure_cost)
+
+    @staticmethod
+    def _fit_run(env: Env, cfg: AdaptiveConfig, seed: int, checkpoint_dir: str | Path | None, prefix: str,
+                 resume: bool, callback: ProgressCallback | None) -> tuple[FitResult, "_Run"]:
+        """One learning run: the loop (and its fallback attempt), refinement, tightening."""
+        stages = cfg.attempts()
         attempts: list[AttemptRecord] = []
         before = 0.0
         for index, stage in enumerate(stages):
             run = _Run(env, stage, seed)
             # The first attempt's checkpoint keeps its name; a fallback attempt has its own.
-            name = "checkpoint.json" if index == 0 else f"checkpoint_guard{stage.guard_atoms}.json"
+            name = f"{prefix}.json" if index == 0 else f"{prefix}_guard{stage.guard_atoms}.json"
             ckpt = Path(checkpoint_dir) / name if checkpoint_dir is not None else None
             if resume and ckpt is not None and ckpt.exists():
                 run.load(ckpt)
@@ -337,11 +414,11 @@ class AdaptiveTeaching:
             result = replace(result, machine=refined.machine, refinement=refined,
                              seconds_refinement=time.perf_counter() - t0)
         if cfg.clearance_margin is None:
-            return result
+            return result, run
         t0 = time.perf_counter()
         machine, tightened = run.tighten(result.machine, cfg.clearance_margin)
         return replace(result, machine=machine, tightened=tuple(tightened),
-                       seconds_tightening=time.perf_counter() - t0)
+                       seconds_tightening=time.perf_counter() - t0), run
 
 
 def tighten_clearances(env: Env, machine: StateMachine, seed: int, margin: float,
@@ -601,7 +678,8 @@ class _Run:
             raise UserInputError(f"checkpoint {path} is for another run (env {state.get('env')!r})")
         # A resumed run may raise the iteration limit; every other setting must match.
         # Refinement and clearance tightening run after the loop, so they may change too.
-        after_loop = {"max_iterations": None, "clearance_margin": None, "refine": None}
+        # So may the number of learning runs: each run has its own checkpoint.
+        after_loop = {"max_iterations": None, "clearance_margin": None, "refine": None, "best_of": None}
         saved = dict(state.get("config") or {}, **after_loop)
         saved.setdefault("fallback_guard_atoms", None)  # written before fallbacks existed
         saved.setdefault("objective_weight", 1.0)  # written before the weight existed: the full objective

@@ -168,6 +168,18 @@ def _mean_losses(env: Env, base: MachineArrays, layout: _Layout, vectors: jax.Ar
     return jax.lax.map(one, vectors)
 
 
+def mean_refinement_loss(env: Env, machine: StateMachine, params: Params, inits: jax.Array, caps: EvalCaps,
+                         time_weight: float, objective_weight: float, failure_cost: float) -> tuple[float, float]:
+    """Mean refinement loss (task loss + ``failure_cost`` per failed episode) and success rate
+    of ``machine`` on the given episodes: the score refinement minimizes, for comparing
+    machines of different structure."""
+    outcome, loss = task_losses(env, compile_machine(machine), params, inits, caps, time_weight, objective_weight)
+    succeeded = np.asarray(outcome.success, dtype=float)
+    loss = np.asarray(loss, dtype=float)
+    loss = np.where(np.isfinite(loss), loss + failure_cost * (1.0 - succeeded), NON_FINITE_LOSS)
+    return float(loss.mean()), float(succeeded.mean())
+
+
 def refine_machine(env: Env, machine: StateMachine, cfg: RefineConfig, key: jax.Array, time_weight: float,
                    search: tuple[Params, jax.Array], accept: tuple[Params, jax.Array],
                    caps: EvalCaps | None = None, objective_weight: float = 1.0) -> RefineResult:
