@@ -236,8 +236,7 @@ def run(args: argparse.Namespace) -> int:
         print(summary.to_text())
     report["eval_seconds"] = time.perf_counter() - t0
     (out / "eval.json").write_text(json.dumps(report, indent=2) + "\n")
-    iterations = (sum(r.iterations for r in result.runs) if result.runs
-                  else len(result.history) + sum(len(a.history) for a in result.attempts))
+    iterations = sum(r.iterations for r in result.runs) if result.runs else result.iterations
     print(f"learned in {learn_seconds:.1f} s over {iterations} iterations "
           f"(teacher {result.seconds['teacher']:.1f} s, student {result.seconds['student']:.1f} s, "
           f"validation {result.seconds['validation']:.1f} s, refinement {result.seconds['refinement']:.1f} s, "

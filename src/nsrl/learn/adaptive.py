@@ -306,6 +306,11 @@ class FitResult:
                 "runs": [r.summary() for r in self.runs]}
 
     @property
+    def iterations(self) -> int:
+        """Iterations of this run, those of the attempts given up before it included."""
+        return len(self.history) + sum(len(a.history) for a in self.attempts)
+
+    @property
     def own_seconds(self) -> dict[str, float]:
         """Wall time by stage of this run alone; the iterations of earlier attempts count too."""
         records = [r for a in self.attempts for r in a.history] + list(self.history)
@@ -361,23 +366,17 @@ class AdaptiveTeaching:
         if len(results) == 1:
             return results[0][0]
         t0 = time.perf_counter()
-        scores = [self._selection_score(env, cfg, seed, run, result.machine) for result, run in results]
+        # The selection episodes: fresh draws of the learning split, the same for every run.
+        run = results[0][1]
+        params, inits = sample_episodes(env, jax.random.fold_in(jax.random.PRNGKey(seed), 30_000_000),
+                                        run.learn_split, cfg.refine.accept_episodes)
+        scores = [mean_refinement_loss(env, result.machine, params, inits, run.validation_caps(), cfg.time_weight,
+                                       cfg.objective_weight, cfg.refine.failure_cost) for result, _ in results]
         kept = min(range(len(results)), key=lambda i: (scores[i][0], i))
-        records = tuple(RunRecord(i, seed + RUN_SEED_STRIDE * i, scores[i][0], scores[i][1],
-                                  len(result.history) + sum(len(a.history) for a in result.attempts),
+        records = tuple(RunRecord(i, seed + RUN_SEED_STRIDE * i, scores[i][0], scores[i][1], result.iterations,
                                   result.own_seconds, i == kept) for i, (result, _) in enumerate(results))
         return replace(results[kept][0], runs=records, seconds_selection=time.perf_counter() - t0,
                        seconds_before_resume=sum(result.seconds_before_resume for result, _ in results))
-
-    @staticmethod
-    def _selection_score(env: Env, cfg: AdaptiveConfig, seed: int, run: "_Run",
-                         machine: StateMachine) -> tuple[float, float]:
-        """Mean refinement loss and success of ``machine`` on the selection episodes: fresh
-        draws of the learning split, the same for every run of ``seed``."""
-        params, inits = sample_episodes(env, jax.random.fold_in(jax.random.PRNGKey(seed), 30_000_000),
-                                        run.learn_split, cfg.refine.accept_episodes)
-        return mean_refinement_loss(env, machine, params, inits, run.validation_caps(), cfg.time_weight,
-                                    cfg.objective_weight, cfg.refine.failure_cost)
 
     @staticmethod
     def _fit_run(env: Env, cfg: AdaptiveConfig, seed: int, checkpoint_dir: str | Path | None, prefix: str,

@@ -173,11 +173,10 @@ def mean_refinement_loss(env: Env, machine: StateMachine, params: Params, inits:
     """Mean refinement loss (task loss + ``failure_cost`` per failed episode) and success rate
     of ``machine`` on the given episodes: the score refinement minimizes, for comparing
     machines of different structure."""
-    outcome, loss = task_losses(env, compile_machine(machine), params, inits, caps, time_weight, objective_weight)
-    succeeded = np.asarray(outcome.success, dtype=float)
-    loss = np.asarray(loss, dtype=float)
-    loss = np.where(np.isfinite(loss), loss + failure_cost * (1.0 - succeeded), NON_FINITE_LOSS)
-    return float(loss.mean()), float(succeeded.mean())
+    layout = _layout(machine)
+    loss, success = _mean_losses(env, compile_machine(machine), layout, jnp.asarray(layout.initial)[None], params,
+                                 inits, caps, time_weight, objective_weight, failure_cost)
+    return float(loss[0]), float(success[0])
 
 
 def refine_machine(env: Env, machine: StateMachine, cfg: RefineConfig, key: jax.Array, time_weight: float,
