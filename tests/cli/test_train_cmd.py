@@ -75,6 +75,47 @@ def test_a_refined_run_reports_the_refinement(tmp_path):
     assert provenance["config"]["refine"]["generations"] == 1
 
 
+def test_guard_search_flag_and_its_report(tmp_path):
+    """--guard-search sets the rounds (the quad's default is 2, elsewhere 0); a tiny run with
+    it reports what the search did in eval.json and in the policy's provenance."""
+    import json
+
+    import pytest
+
+    from nsrl.cli import main
+    from nsrl.errors import UserInputError
+    from nsrl.programs.statemachine import StateMachine
+
+    assert _config("quad", "--out", "unused").refine.guard_search_rounds == 2
+    assert _config("mountain_car", "--out", "unused").refine.guard_search_rounds == 0
+    assert _config("quad", "--out", "unused", "--guard-search", "0").refine.guard_search_rounds == 0
+    with pytest.raises(UserInputError, match="--guard-search"):
+        _config("quad", "--out", "unused", "--guard-search", "-1")
+    assert _config("quad", "--out", "unused").refine.max_switches == 24
+    assert _config("quad", "--out", "unused", "--refine-switches", "off").refine.max_switches is None
+    assert _config("acrobot", "--out", "unused", "--refine-switches", "30").refine.max_switches == 30
+    # the quad's new atoms read its four sensors, not its position
+    assert _config("quad", "--out", "unused").refine.guard_search_features == (
+        "5dy_floor", "5dy_ceiling", "dx_ceiling", "dx_floor")
+    assert _config("quad", "--out", "unused", "--guard-search-features", "all").refine.guard_search_features is None
+    with pytest.raises(UserInputError, match="unknown guard feature 'y'"):
+        _config("quad", "--out", "unused", "--guard-search-features", "y")
+    tiny = ["--max-iterations", "1", "--teachers", "2", "--teacher-restarts", "4", "--teacher-steps", "2",
+            "--reference-samples", "4", "--rho", "2", "--validation-rollouts", "8", "--eval-rollouts", "4",
+            "--no-plots", "--quiet"]
+    assert main(["train", "mountain_car", "--out", str(tmp_path), *tiny, "--refine-generations", "0",
+                 "--guard-search", "1"]) == 0
+    report = json.loads((tmp_path / "eval.json").read_text())
+    assert report["refinement"] is None
+    search = report["guard_search"]
+    assert search["candidates_scored"] > 0 and len(search["rewrites"]) <= 1
+    if search["accepted"]:
+        assert search["rewrites"] and search["accept_loss_after"] < search["accept_loss_before"]
+    if not search["rewrites"]:
+        assert not search["accepted"] and search["accept_loss_before"] is None
+    assert StateMachine.load(tmp_path / "policy.json").provenance["guard_search"] == search
+
+
 def test_guard_features_and_validation_switch_flags():
     # the cartpole's guards read the pole and its validation episodes allow 166 switches
     default = _config("cartpole", "--out", "unused")

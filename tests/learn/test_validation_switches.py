@@ -12,6 +12,7 @@ import pytest
 from nsrl.envs import make
 from nsrl.errors import UserInputError
 from nsrl.learn.adaptive import AdaptiveConfig, _Run
+from nsrl.learn.refine import RefineConfig
 from nsrl.programs.statemachine import START, And, Mode, StateMachine, Threshold, Transition
 
 AUTHORS = Path(__file__).resolve().parents[2] / "examples" / "policies" / "cartpole_authors.json"
@@ -62,6 +63,30 @@ def test_cartpole_validates_at_the_test_caps_switch_rate():
     run = _Run(env, replace(cfg, validation_rollouts=10), seed=0)
     assert run.validation_caps().max_switches == 166
     assert AdaptiveConfig.for_env(make("car")).validation_switches is None
+
+
+def test_the_quads_post_processing_budget_and_features():
+    """24 switches, the test cap's rate (50 in (80 + 3)/2 s) over a 40-segment training
+    tunnel (20 s), for the guard search and refinement; validation keeps the test caps."""
+    from nsrl.envs.quad import SEGMENT_LENGTH, START_VX, SURVIVAL_SPEED, X_OFFSET
+
+    env = make("quad")
+    cfg = AdaptiveConfig.for_env(env).resolved(env)
+    train_seconds = env.splits["train"]["segments"][0] * SEGMENT_LENGTH / START_VX
+    test_seconds = (env.splits["test"]["segments"][0] * SEGMENT_LENGTH + X_OFFSET) / SURVIVAL_SPEED
+    assert cfg.refine.max_switches == int(env.caps.max_switches * train_seconds / test_seconds) == 24
+    run = _Run(env, replace(cfg, validation_rollouts=4), seed=0)
+    assert cfg.validation_switches is None and run.validation_caps().max_switches == 50
+    assert run.refinement_caps().max_switches == 24
+    assert run.guard_search_features() == (1, 2, 3, 4)  # the sensors; 0.2x is index 0
+    assert _Run(make("cartpole"), AdaptiveConfig.for_env(make("cartpole")).resolved(make("cartpole")),
+                seed=0).guard_search_features() == (2, 3)  # the cartpole's guard features
+    # with both set, the smaller budget holds for the post-processing
+    both = _Run(env, replace(cfg, validation_rollouts=4, validation_switches=10), seed=0)
+    assert both.validation_caps().max_switches == 10 and both.refinement_caps().max_switches == 10
+    assert AdaptiveConfig.for_env(make("acrobot")).refine.max_switches is None
+    with pytest.raises(ValueError, match="refinement switches must be positive"):
+        RefineConfig(max_switches=0)
 
 
 def test_a_budget_below_one_switch_is_refused():

@@ -95,6 +95,20 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "on its own closed-loop task loss over training episodes; kept only if, on 1000 other "
                         "training episodes, it lowers that loss and succeeds as often (default: the benchmark's, "
                         "40; 0 for the car and the swimmer; 0 turns it off)")
+    p.add_argument("--guard-search", type=int, default=None, metavar="R",
+                   help="before refinement, up to R rounds that each rewrite one guard's atoms (a new atom, "
+                        "an And or an Or, an atom dropped) where that lowers the same closed-loop loss; kept only "
+                        "if it also does on 1000 other training episodes (default: the benchmark's, 2 for the "
+                        "quad, 0 elsewhere; 0 turns it off)")
+    p.add_argument("--guard-search-features", type=_names_or_all, default=None, metavar="NAMES",
+                   help="comma-separated features the guard search's new atoms may read, or 'all' for those the "
+                        "guards may read (default: "
+                        "the benchmark's, the quad's four sensors without its position; elsewhere those "
+                        "guards may read)")
+    p.add_argument("--refine-switches", type=_depth_or_off, default=None, metavar="N",
+                   help="most mode switches an episode of the guard search, of refinement and of best-of "
+                        "selection may take, the teaching loop unchanged ('off': the validation caps'; default: "
+                        "the benchmark's, 24 for the quad, off elsewhere)")
     p.add_argument("--best-of", type=int, default=None, metavar="N",
                    help="independent learning runs (seeds SEED, SEED + 1000000, ...); the machine with the "
                         "lowest refinement loss on 1000 fresh training episodes is kept (default: the "
@@ -180,6 +194,16 @@ def config_from_args(args: argparse.Namespace, env: Env) -> AdaptiveConfig:
         if args.refine_generations < 0:
             raise UserInputError(f"--refine-generations must be 0 or more, got {args.refine_generations}")
         cfg = replace(cfg, refine=replace(cfg.refine, generations=args.refine_generations))
+    if args.guard_search_features is not None:
+        names = None if args.guard_search_features == "all" else args.guard_search_features
+        cfg = replace(cfg, refine=replace(cfg.refine, guard_search_features=names))
+    if args.refine_switches is not None:
+        cfg = replace(cfg, refine=replace(cfg.refine, max_switches=None if args.refine_switches == "off"
+                                          else args.refine_switches))
+    if args.guard_search is not None:
+        if args.guard_search < 0:
+            raise UserInputError(f"--guard-search must be 0 or more, got {args.guard_search}")
+        cfg = replace(cfg, refine=replace(cfg.refine, guard_search_rounds=args.guard_search))
     # Budget flags (small values make quick smoke runs).
     sizes = {"reference_samples": args.reference_samples, "rho": args.rho,
              "validation_rollouts": args.validation_rollouts}
@@ -220,6 +244,13 @@ def run(args: argparse.Namespace) -> int:
         print(f"guards of depth {attempt.guard_atoms} did not fit: best validation success "
               f"{attempt.best_validation_success:.2f} after {len(attempt.history)} iterations; "
               f"learned again with depth {result.guard_atoms}")
+    if result.guard_search is not None:
+        g = result.guard_search
+        for rewrite in g.rewrites:
+            print(f"guard rewrite {rewrite.describe()}")
+        print(f"guard search: {len(g.rewrites)} rewrites over {g.candidates_scored} candidates, "
+              + (f"{'kept' if g.accepted else 'not kept'}: acceptance-episode loss {g.accept_loss_before:.4f} -> "
+                 f"{g.accept_loss_after:.4f}" if g.rewrites else "none lowered the loss"))
     if result.refinement is not None:
         r = result.refinement
         print(f"refinement {'kept' if r.accepted else 'not kept'}: acceptance-episode loss {r.loss_before:.4f} -> "

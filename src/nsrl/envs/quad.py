@@ -230,7 +230,23 @@ class Quad(TunnelQuad):
     # depth 2 ("a sensor or a clearance", e.g. dx_ceiling ≤ 4.6 ∨ 5dy_floor ≥ 14.2) reached
     # 0.98–1.00 on every seed (BENCHMARKS.md, issue-4 section).
     learn_defaults = LearnDefaults(
-        num_modes=2, num_segments=8, steps_per_segment=60, guard_depth=2, time_weight=0.001
+        num_modes=2, num_segments=8, steps_per_segment=60, guard_depth=2, time_weight=0.001,
+        # Before refinement, up to two guard rewrites that lower the closed-loop loss on
+        # training episodes (nsrl.learn.guard_search). On seeds 0, 3 and 4 the guard out of the
+        # descent then reads the floor clearance as well as the floor ahead, e.g. dx_floor ≤
+        # 4.95 ∨ 5dy_floor ≤ 4.23: it succeeds on about one more training episode in a hundred,
+        # and it still works where no floor ahead is seen, at and past the test tunnel's end
+        # (BENCHMARKS.md, issue 4, session 19). Rewrites and refinement may not buy training
+        # loss with chattering: their episodes allow the test cap's switch rate, 50 in 41.5 s,
+        # over the 20 s of a training tunnel, 24 switches (seed 7's rewritten machine switched
+        # 18 times per training episode and hit the cap in most test episodes). The same
+        # budget on the validation episodes (the cartpole's remedy) changed which students
+        # the loop kept, and test success fell on five of seeds 0–5; it is not set. New atoms
+        # may not read the position 0.2x: in a training tunnel it tells only how far the end
+        # is, and seed 3's search added `0.2x ≥ 8.05` (descend in the last three training
+        # segments), which made every 80-segment test episode fail.
+        budget=(("refine.guard_search_rounds", 2), ("refine.max_switches", 24),
+                ("refine.guard_search_features", ("5dy_floor", "5dy_ceiling", "dx_ceiling", "dx_floor"))),
     )
 
     def tunnel(self, key: Array) -> tuple[Array, Array]:

@@ -21,8 +21,10 @@ raise its validation cost (``prune_edges``).
 
 If the loop ends with no student that solves every validation episode and
 ``fallback_guard_atoms`` is set, the whole loop runs again with guards of that many atoms
-(smaller guards first). The kept student is then refined on its own closed-loop task loss
-(``refine``, :mod:`nsrl.learn.refine`), and guards on obstacle clearances are moved to the
+(smaller guards first). The kept student's guard shapes may then be rewritten where that
+lowers its closed-loop task loss (``refine.guard_search_rounds``,
+:mod:`nsrl.learn.guard_search`), its parameters are refined on the same loss (``refine``,
+:mod:`nsrl.learn.refine`), and guards on obstacle clearances are moved to the
 closest approach the validation episodes show to be safe plus a margin
 (``clearance_margin``, :mod:`nsrl.learn.clearance`). With ``best_of`` above 1 this whole
 pipeline runs that many times with different seeds, and the machine with the lowest
@@ -51,6 +53,7 @@ from nsrl.errors import UserInputError
 from nsrl.evaluation import sample_episodes
 from nsrl.learn.clearance import TightenedGuard, tighten_clearance_guards
 from nsrl.learn.em import ModeGaussians
+from nsrl.learn.guard_search import GuardSearchResult, search_and_accept
 from nsrl.learn.loopfree import Plan, plan_actions, plan_from_segments, replay_plan
 from nsrl.learn.references import sample_references
 from nsrl.learn.refine import RefineConfig, RefineResult, mean_refinement_loss, refine_machine
@@ -175,6 +178,7 @@ class AdaptiveConfig:
         student = replace(cfg.student, num_modes=cfg.num_modes, guard_atoms=cfg.guard_atoms,
                           guard_features=_feature_indices(env, cfg.guard_features))
         env.resolve_split("train", dict(cfg.learn_params))  # unknown parameters fail here
+        _feature_indices(env, cfg.refine.guard_search_features)  # and unknown features here
         if cfg.validation_switches is not None and cfg.validation_switches < 1:
             raise UserInputError(f"validation switches must be positive, got {cfg.validation_switches}")
         if cfg.num_teachers < 1 or cfg.segments < 1 or cfg.steps_per_segment < 1 or cfg.max_iterations < 1:
@@ -286,6 +290,9 @@ class FitResult:
     seconds_tightening: float = 0.0
     #: what student refinement did (``None``: it was off)
     refinement: RefineResult | None = None
+    #: what the guard-shape search before refinement did (``None``: it was off); its time
+    #: counts in ``seconds_refinement``
+    guard_search: GuardSearchResult | None = None
     seconds_refinement: float = 0.0
     #: guard atoms of the returned machine's class, and the attempts given up before it
     guard_atoms: int | None = None
@@ -303,6 +310,7 @@ class FitResult:
         return {"iterations": len(self.history), "best_iteration": self.best_iteration,
                 "guard_atoms": self.guard_atoms, "earlier_attempts": [a.summary() for a in self.attempts],
                 "tightened_guards": [asdict(g) for g in self.tightened], "refinement": refinement,
+                "guard_search": None if self.guard_search is None else self.guard_search.to_dict(),
                 "runs": [r.summary() for r in self.runs]}
 
     @property
@@ -370,7 +378,7 @@ class AdaptiveTeaching:
         run = results[0][1]
         params, inits = sample_episodes(env, jax.random.fold_in(jax.random.PRNGKey(seed), 30_000_000),
                                         run.learn_split, cfg.refine.accept_episodes)
-        scores = [mean_refinement_loss(env, result.machine, params, inits, run.validation_caps(), cfg.time_weight,
+        scores = [mean_refinement_loss(env, result.machine, params, inits, run.refinement_caps(), cfg.time_weight,
                                        cfg.objective_weight, cfg.refine.failure_cost) for result, _ in results]
         kept = min(range(len(results)), key=lambda i: (scores[i][0], i))
         records = tuple(RunRecord(i, seed + RUN_SEED_STRIDE * i, scores[i][0], scores[i][1], result.iterations,
@@ -407,10 +415,11 @@ class AdaptiveTeaching:
         cfg = stage
         result = replace(run.result(), seconds_before_resume=before, guard_atoms=stage.guard_atoms,
                          attempts=tuple(attempts))
-        if cfg.refine.generations > 0:
+        if cfg.refine.generations > 0 or cfg.refine.guard_search_rounds > 0:
             t0 = time.perf_counter()
-            refined = run.refine(result.machine)
-            result = replace(result, machine=refined.machine, refinement=refined,
+            shaped, refined = run.refine(result.machine)
+            machine = refined.machine if refined is not None else shaped.machine
+            result = replace(result, machine=machine, refinement=refined, guard_search=shaped,
                              seconds_refinement=time.perf_counter() - t0)
         if cfg.clearance_margin is None:
             return result, run
@@ -587,15 +596,26 @@ class _Run:
             machine, best = candidate, cost
         return replace(student, machine=machine)
 
-    def refine(self, machine: StateMachine) -> RefineResult:
-        """Student refinement on two fresh draws of training episodes, one to search on and
-        one to accept on (:mod:`nsrl.learn.refine`)."""
+    def refine(self, machine: StateMachine) -> tuple[GuardSearchResult | None, RefineResult | None]:
+        """The guard-shape search (:mod:`nsrl.learn.guard_search`), then student refinement
+        (:mod:`nsrl.learn.refine`) of its machine, each on two fresh draws of training
+        episodes, one to search on and one to accept on; ``None`` for a step that is off."""
         key = jax.random.fold_in(self.key, 20_000_000)
         cfg = self.cfg.refine
         search = sample_episodes(self.env, jax.random.fold_in(key, 0), self.learn_split, cfg.episodes)
         accept = sample_episodes(self.env, jax.random.fold_in(key, 2), self.learn_split, cfg.accept_episodes)
-        return refine_machine(self.env, machine, cfg, jax.random.fold_in(key, 1), self.cfg.time_weight,
-                              search, accept, caps=self.validation_caps(), objective_weight=self.cfg.objective_weight)
+        shaped = None
+        if cfg.guard_search_rounds > 0:
+            shapes = sample_episodes(self.env, jax.random.fold_in(key, 3), self.learn_split, cfg.guard_search_episodes)
+            shaped = search_and_accept(self.env, machine, cfg.guard_search_rounds, shapes, accept,
+                                       self.refinement_caps(), self.cfg.time_weight, self.cfg.objective_weight,
+                                       cfg.failure_cost, self.cfg.guard_atoms, self.guard_search_features())
+            machine = shaped.machine
+        if cfg.generations == 0:
+            return shaped, None
+        return shaped, refine_machine(self.env, machine, cfg, jax.random.fold_in(key, 1), self.cfg.time_weight,
+                                      search, accept, caps=self.refinement_caps(),
+                                      objective_weight=self.cfg.objective_weight)
 
     def tighten(self, machine: StateMachine, margin: float) -> tuple[StateMachine, list[TightenedGuard]]:
         """Clearance tightening on this run's validation episodes (the learning split)."""
@@ -608,6 +628,19 @@ class _Run:
         if self.cfg.validation_switches is None:
             return caps
         return replace(caps, max_switches=min(caps.max_switches, self.cfg.validation_switches))
+
+    def guard_search_features(self) -> tuple[int, ...] | None:
+        """Indices of the features new atoms of the guard search may read (``None``: all)."""
+        names = self.cfg.refine.guard_search_features
+        return self.cfg.student.guard_features if names is None else _feature_indices(self.env, names)
+
+    def refinement_caps(self) -> EvalCaps:
+        """Caps of the guard search's, refinement's and run selection's episodes: the
+        validation caps, with at most ``refine.max_switches`` switches where that is set."""
+        caps = self.validation_caps()
+        if self.cfg.refine.max_switches is None:
+            return caps
+        return replace(caps, max_switches=min(caps.max_switches, self.cfg.refine.max_switches))
 
     def trial_caps(self) -> EvalCaps:
         """Caps for pruning trials: a training episode of a finite system needs at most a few

@@ -57,15 +57,33 @@ class RefineConfig:
     #: centring term sums to about 3 per training episode, and with a cost of 1 the search
     #: traded 1.5 % of the training successes for it (BENCHMARKS.md, issue 4, session 12)
     failure_cost: float = 10.0
+    #: rounds of guard-shape search before the parameter search (:mod:`nsrl.learn.guard_search`;
+    #: 0: off): each round may rewrite one guard's atoms within the student's grammar
+    guard_search_rounds: int = 0
+    #: training episodes every guard rewrite is scored on
+    guard_search_episodes: int = 1000
+    #: names of the features the guard search's new atoms may read (``None``: those the
+    #: student's guards may read, ``AdaptiveConfig.guard_features``)
+    guard_search_features: tuple[str, ...] | None = None
+    #: most mode switches an episode of the guard search, of refinement and of best-of
+    #: selection may take (``None``: the validation caps'). Unlike
+    #: ``AdaptiveConfig.validation_switches`` it leaves the teaching loop alone, so only
+    #: the post-processing steps are kept from buying training loss with chattering.
+    max_switches: int | None = None
 
     def __post_init__(self) -> None:
+        if self.max_switches is not None and self.max_switches < 1:
+            raise ValueError(f"refinement switches must be positive, got {self.max_switches}")
+        if self.guard_search_rounds < 0:
+            raise ValueError(f"guard search rounds must be >= 0, got {self.guard_search_rounds}")
         if self.generations < 0:
             raise ValueError(f"refinement generations must be >= 0, got {self.generations}")
         if self.population < 2 or not 1 <= self.elites < self.population:
             raise ValueError(f"refinement needs population >= 2 and 1 <= elites < population, got "
                              f"{self.population} and {self.elites}")
-        if self.episodes < 1 or self.accept_episodes < 1:
-            raise ValueError(f"refinement episodes must be >= 1, got {self.episodes} and {self.accept_episodes}")
+        if self.episodes < 1 or self.accept_episodes < 1 or self.guard_search_episodes < 1:
+            raise ValueError(f"refinement episodes must be >= 1, got {self.episodes}, {self.accept_episodes} and "
+                             f"{self.guard_search_episodes}")
 
 
 @dataclass(frozen=True)
@@ -157,15 +175,18 @@ def _mean_losses(env: Env, base: MachineArrays, layout: _Layout, vectors: jax.Ar
                  failure_cost: float) -> tuple[jax.Array, jax.Array]:
     """Mean refinement loss (task loss + failure cost) and success rate of each parameter
     vector (rows) on the given episodes."""
+    return jax.lax.map(lambda v: machine_loss(env, _with_vector(base, layout, v), params, inits, caps, time_weight,
+                                              objective_weight, failure_cost), vectors)
 
-    def one(vector: jax.Array) -> tuple[jax.Array, jax.Array]:
-        outcome, loss = task_losses(env, _with_vector(base, layout, vector), params, inits, caps, time_weight,
-                                    objective_weight)
-        succeeded = outcome.success.astype(loss.dtype)
-        loss = jnp.where(jnp.isfinite(loss), loss + failure_cost * (1.0 - succeeded), NON_FINITE_LOSS)
-        return jnp.mean(loss), jnp.mean(succeeded)
 
-    return jax.lax.map(one, vectors)
+def machine_loss(env: Env, arrays: MachineArrays, params: Params, inits: jax.Array, caps: EvalCaps,
+                 time_weight: float, objective_weight: float, failure_cost: float) -> tuple[jax.Array, jax.Array]:
+    """Mean refinement loss (task loss + ``failure_cost`` per failed episode) and success rate
+    of one compiled machine on the given episodes."""
+    outcome, loss = task_losses(env, arrays, params, inits, caps, time_weight, objective_weight)
+    succeeded = outcome.success.astype(loss.dtype)
+    loss = jnp.where(jnp.isfinite(loss), loss + failure_cost * (1.0 - succeeded), NON_FINITE_LOSS)
+    return jnp.mean(loss), jnp.mean(succeeded)
 
 
 def mean_refinement_loss(env: Env, machine: StateMachine, params: Params, inits: jax.Array, caps: EvalCaps,
@@ -173,10 +194,9 @@ def mean_refinement_loss(env: Env, machine: StateMachine, params: Params, inits:
     """Mean refinement loss (task loss + ``failure_cost`` per failed episode) and success rate
     of ``machine`` on the given episodes: the score refinement minimizes, for comparing
     machines of different structure."""
-    layout = _layout(machine)
-    loss, success = _mean_losses(env, compile_machine(machine), layout, jnp.asarray(layout.initial)[None], params,
-                                 inits, caps, time_weight, objective_weight, failure_cost)
-    return float(loss[0]), float(success[0])
+    loss, success = machine_loss(env, compile_machine(machine), params, inits, caps, time_weight, objective_weight,
+                                 failure_cost)
+    return float(loss), float(success)
 
 
 def refine_machine(env: Env, machine: StateMachine, cfg: RefineConfig, key: jax.Array, time_weight: float,
