@@ -232,7 +232,7 @@ class Quad(TunnelQuad):
     learn_defaults = LearnDefaults(
         num_modes=2, num_segments=8, steps_per_segment=60, guard_depth=2, time_weight=0.001,
         # Before refinement, up to two guard rewrites that lower the closed-loop loss on
-        # training episodes (nsrl.learn.guard_search). On seeds 0, 3 and 4 the guard out of the
+        # training episodes (nsrl.learn.guard_search). On 10 of seeds 0–11 the guard out of the
         # descent then reads the floor clearance as well as the floor ahead, e.g. dx_floor ≤
         # 4.95 ∨ 5dy_floor ≤ 4.23: it succeeds on about one more training episode in a hundred,
         # and it still works where no floor ahead is seen, at and past the test tunnel's end
