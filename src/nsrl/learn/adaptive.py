@@ -602,7 +602,6 @@ class _Run:
         episodes, one to search on and one to accept on; ``None`` for a step that is off."""
         key = jax.random.fold_in(self.key, 20_000_000)
         cfg = self.cfg.refine
-        search = sample_episodes(self.env, jax.random.fold_in(key, 0), self.learn_split, cfg.episodes)
         accept = sample_episodes(self.env, jax.random.fold_in(key, 2), self.learn_split, cfg.accept_episodes)
         shaped = None
         if cfg.guard_search_rounds > 0:
@@ -613,6 +612,7 @@ class _Run:
             machine = shaped.machine
         if cfg.generations == 0:
             return shaped, None
+        search = sample_episodes(self.env, jax.random.fold_in(key, 0), self.learn_split, cfg.episodes)
         return shaped, refine_machine(self.env, machine, cfg, jax.random.fold_in(key, 1), self.cfg.time_weight,
                                       search, accept, caps=self.refinement_caps(),
                                       objective_weight=self.cfg.objective_weight)
