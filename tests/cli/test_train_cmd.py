@@ -65,7 +65,8 @@ def test_a_refined_run_reports_the_refinement(tmp_path):
     tiny = ["--max-iterations", "1", "--teachers", "2", "--teacher-restarts", "4", "--teacher-steps", "2",
             "--reference-samples", "4", "--rho", "2", "--validation-rollouts", "8", "--eval-rollouts", "4",
             "--no-plots", "--quiet"]
-    assert main(["train", "mountain_car", "--out", str(tmp_path), *tiny, "--refine-generations", "1"]) == 0
+    assert main(["train", "mountain_car", "--out", str(tmp_path), *tiny, "--refine-generations", "1",
+                 "--guard-search", "0"]) == 0
     report = json.loads((tmp_path / "eval.json").read_text())["refinement"]
     assert report["generations"] == 1 and report["accepted"] in (True, False)
     assert report["accepted"] == (report["loss_after"] < report["loss_before"]
@@ -76,7 +77,7 @@ def test_a_refined_run_reports_the_refinement(tmp_path):
 
 
 def test_guard_search_flag_and_its_report(tmp_path):
-    """--guard-search sets the rounds (the quad's default is 2, elsewhere 0); a tiny run with
+    """--guard-search sets the rounds (2 for the quad and the mountain car, elsewhere 0); a tiny run with
     it reports what the search did in eval.json and in the policy's provenance."""
     import json
 
@@ -87,7 +88,8 @@ def test_guard_search_flag_and_its_report(tmp_path):
     from nsrl.programs.statemachine import StateMachine
 
     assert _config("quad", "--out", "unused").refine.guard_search_rounds == 2
-    assert _config("mountain_car", "--out", "unused").refine.guard_search_rounds == 0
+    assert _config("mountain_car", "--out", "unused").refine.guard_search_rounds == 2
+    assert _config("pendulum", "--out", "unused").refine.guard_search_rounds == 0
     assert _config("quad", "--out", "unused", "--guard-search", "0").refine.guard_search_rounds == 0
     with pytest.raises(UserInputError, match="--guard-search"):
         _config("quad", "--out", "unused", "--guard-search", "-1")
@@ -148,7 +150,7 @@ def test_best_of_flag_and_its_report(tmp_path):
         _config("mountain_car", "--out", "unused", "--best-of", "0")
     tiny = ["--max-iterations", "1", "--teachers", "2", "--teacher-restarts", "4", "--teacher-steps", "2",
             "--reference-samples", "4", "--rho", "2", "--validation-rollouts", "8", "--eval-rollouts", "4",
-            "--refine-generations", "0", "--no-plots", "--quiet"]
+            "--refine-generations", "0", "--guard-search", "0", "--no-plots", "--quiet"]
     assert main(["train", "mountain_car", "--out", str(tmp_path), *tiny, "--best-of", "2"]) == 0
     report = json.loads((tmp_path / "eval.json").read_text())
     assert [r["run"] for r in report["runs"]] == [0, 1]

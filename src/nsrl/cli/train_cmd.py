@@ -99,7 +99,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="before refinement, up to R rounds that each rewrite one guard's atoms (a new atom, "
                         "an And or an Or, an atom dropped) where that lowers the same closed-loop loss; kept only "
                         "if it also does on 1000 other training episodes (default: the benchmark's, 2 for the "
-                        "quad, 0 elsewhere; 0 turns it off)")
+                        "quad and the mountain car, 0 elsewhere; 0 turns it off)")
     p.add_argument("--guard-search-features", type=_names_or_all, default=None, metavar="NAMES",
                    help="comma-separated features the guard search's new atoms may read, or 'all' for those the "
                         "guards may read (default: "

@@ -57,9 +57,16 @@ class MountainCar(Env):
     # (session 11). Depth 2 fits every seed, but on seeds 1 and 3 it learned a conjunction
     # with a position that the weakest test engines do not reach (test 0.953 and 0.972),
     # where depth 1 learns a velocity switch (BENCHMARKS.md, issue 4, session 13).
+    # Before refinement, up to two guard rewrites that lower the closed-loop loss on training
+    # episodes (nsrl.learn.guard_search). The loop's guards can switch on a position that the
+    # strong training engines reach and the weak test engines do not: held-out seeds 6–8
+    # learned `m1 → m0 if 10x ≤ -10.19` (-9.89, -9.66), push right again only high up the
+    # left slope, and scored 0.729, 0.301 and 0.244 at test. The search replaces that guard
+    # with one on the velocity (seed 3's depth-2 position conjunction moves too), and seeds
+    # 0–11 reach 0.997 or more (BENCHMARKS.md, issue 4, session 20).
     learn_defaults = LearnDefaults(
         num_modes=2, num_segments=6, steps_per_segment=50, guard_depth=1, time_weight=0.001,
-        budget=(("fallback_guard_atoms", 2),),
+        budget=(("fallback_guard_atoms", 2), ("refine.guard_search_rounds", 2)),
     )
 
     def init(self, key: Array, params: Params) -> Array:
