@@ -77,7 +77,7 @@ def test_a_refined_run_reports_the_refinement(tmp_path):
 
 
 def test_guard_search_flag_and_its_report(tmp_path):
-    """--guard-search sets the rounds (2 for the quad and the mountain car, elsewhere 0); a tiny run with
+    """--guard-search sets the rounds (4 for the quad, 2 for the mountain car, elsewhere 0); a tiny run with
     it reports what the search did in eval.json and in the policy's provenance."""
     import json
 
@@ -87,7 +87,7 @@ def test_guard_search_flag_and_its_report(tmp_path):
     from nsrl.errors import UserInputError
     from nsrl.programs.statemachine import StateMachine
 
-    assert _config("quad", "--out", "unused").refine.guard_search_rounds == 2
+    assert _config("quad", "--out", "unused").refine.guard_search_rounds == 4
     assert _config("mountain_car", "--out", "unused").refine.guard_search_rounds == 2
     assert _config("pendulum", "--out", "unused").refine.guard_search_rounds == 0
     assert _config("quad", "--out", "unused", "--guard-search", "0").refine.guard_search_rounds == 0
@@ -100,6 +100,8 @@ def test_guard_search_flag_and_its_report(tmp_path):
     assert _config("quad", "--out", "unused").refine.guard_search_features == (
         "5dy_floor", "5dy_ceiling", "dx_ceiling", "dx_floor")
     assert _config("quad", "--out", "unused", "--guard-search-features", "all").refine.guard_search_features is None
+    # and so do the loop's guards
+    assert _config("quad", "--out", "unused").student.guard_features == (1, 2, 3, 4)
     with pytest.raises(UserInputError, match="unknown guard feature 'y'"):
         _config("quad", "--out", "unused", "--guard-search-features", "y")
     tiny = ["--max-iterations", "1", "--teachers", "2", "--teacher-restarts", "4", "--teacher-steps", "2",

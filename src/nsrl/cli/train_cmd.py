@@ -52,8 +52,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     policy.add_argument("--guard-features", type=_names_or_all, default=None, metavar="NAMES",
                         help="comma-separated features the switching conditions may read ('all': every "
                              "feature; default: the benchmark's, the pole's 10theta,5omega for the "
-                             "cartpole, the joint velocities theta1_dot,theta2_dot for the acrobot, all "
-                             "elsewhere)")
+                             "cartpole, the joint velocities theta1_dot,theta2_dot for the acrobot, the "
+                             "four sensors without the position for the quad, all elsewhere)")
     policy.add_argument("--segments", type=int, default=None, metavar="N", help="segments per teacher plan")
     policy.add_argument("--steps-per-segment", type=int, default=None, metavar="N",
                         help="control steps per plan segment at the longest step")
@@ -98,8 +98,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--guard-search", type=int, default=None, metavar="R",
                    help="before refinement, up to R rounds that each rewrite one guard's atoms (a new atom, "
                         "an And or an Or, an atom dropped) where that lowers the same closed-loop loss; kept only "
-                        "if it also does on 1000 other training episodes (default: the benchmark's, 2 for the "
-                        "quad and the mountain car, 0 elsewhere; 0 turns it off)")
+                        "if it also does on 1000 other training episodes (default: the benchmark's, 4 for the "
+                        "quad, 2 for the mountain car, 0 elsewhere; 0 turns it off)")
     p.add_argument("--guard-search-features", type=_names_or_all, default=None, metavar="NAMES",
                    help="comma-separated features the guard search's new atoms may read, or 'all' for those the "
                         "guards may read (default: "
