@@ -60,8 +60,6 @@ PLOT_SETTINGS: dict[str, tuple[dict[str, float], dict[str, float]]] = {
     "acrobot": ({"m1": 0.35, "m2": 0.35}, {"m1": 1.5, "m2": 1.5}),
     "mountain_car": ({"power": 7.5e-4}, {"power": 3.5e-4}),
 }
-#: Longest plotted rollout (steps); the 300 s cartpole test is shown for its first 50 s.
-PLOT_MAX_STEPS = 5000
 
 
 def load_baselines() -> None:
@@ -257,31 +255,17 @@ def _line(o: MethodOutcome) -> str:
 
 def write_plots(env: Env, policy_path: Path, out_dir: Path) -> list[Path]:
     """Rollout (trajectory) and action-versus-time plots on one train and one test setting."""
-    from nsrl.evaluation import sample_episodes
-    from nsrl.programs.executor import compile_machine
     from nsrl.programs.statemachine import StateMachine
-    from nsrl.rollout import record_rollout, verdict
-    from nsrl.viz.actions import plot_actions
-    from nsrl.viz.data import RolloutData
     from nsrl.viz.figures import save_figure
-    from nsrl.viz.scene import plot_scene
+    from nsrl.viz.rollouts import episode_figures
 
     machine = StateMachine.load(policy_path)
-    arrays = compile_machine(machine)
     written = []
     for i, (split, fixed) in enumerate(zip(("train", "test"), PLOT_SETTINGS.get(env.name, ({}, {})))):
-        params_b, inits = sample_episodes(env, jax.random.PRNGKey(100 + i), env.resolve_split(split, fixed), 1)
-        params = {k: v[0] for k, v in params_b.items()}
-        shown = min(env.caps.max_steps, PLOT_MAX_STEPS)
-        traj = record_rollout(env, arrays, params, inits[0], env.caps, shown)
-        rollout = RolloutData.from_trajectory(traj, machine, env.dt)
-        scalars = {k: float(v) for k, v in params.items() if v.ndim == 0}
-        title = (f"{env.name} [{split}]: " + ", ".join(f"{k} = {v:.4g}" for k, v in scalars.items())
-                 + f" ({verdict(env, traj, shown)})")
-        written.append(save_figure(plot_scene(env, rollout, params, title=title),
-                                   out_dir / f"rollout_{split}.png"))
-        written.append(save_figure(plot_actions(rollout, env.action_names, title=title),
-                                   out_dir / f"actions_{split}.png"))
+        scene, actions = episode_figures(env, machine, split, fixed, jax.random.PRNGKey(100 + i),
+                                         f"{env.name} [{split}]")
+        written.append(save_figure(scene, out_dir / f"rollout_{split}.png"))
+        written.append(save_figure(actions, out_dir / f"actions_{split}.png"))
     return written
 
 

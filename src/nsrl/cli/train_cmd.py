@@ -20,18 +20,15 @@ from nsrl import __version__
 from nsrl.cli.common import parse_param
 from nsrl.envs import Env, make
 from nsrl.errors import UserInputError
-from nsrl.evaluation import evaluate, sample_episodes
+from nsrl.evaluation import evaluate
 from nsrl.learn.adaptive import AdaptiveConfig, AdaptiveTeaching, FitResult, IterationRecord
 from nsrl.learn.teacher import TEACHER_METHODS
-from nsrl.programs.executor import compile_machine
 from nsrl.programs.statemachine import StateMachine, to_text
-from nsrl.rollout import record_rollout, verdict
 
 # Settings whose rollouts are plotted after training (the car's follow thesis Figure 1-1).
 PLOT_SETTINGS: dict[str, list[dict[str, float]]] = {
     "car": [{"d": 13.0}, {"d": 12.0}, {"d": 11.2}],
 }
-PLOT_MAX_STEPS = 5000
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -315,28 +312,18 @@ def _provenance(args: argparse.Namespace, cfg: AdaptiveConfig, env: Env, result:
 
 def write_plots(env: Env, machine: StateMachine, result: FitResult, out: Path) -> list[Path]:
     """Rollouts at fixed settings (car: d = 13, 12, 11.2) and the Figure 5-4 teaching picture."""
-    from nsrl.viz.actions import plot_actions
-    from nsrl.viz.data import RolloutData
     from nsrl.viz.figures import save_figure
-    from nsrl.viz.scene import plot_scene
+    from nsrl.viz.rollouts import episode_figures
     from nsrl.viz.teaching import plot_teaching
 
     written = []
     settings = PLOT_SETTINGS.get(env.name) or [{}, {}]
-    arrays = compile_machine(machine)
     for i, fixed in enumerate(settings):
-        split = env.resolve_split("test" if i else "train", fixed)
-        params_b, inits = sample_episodes(env, jax.random.PRNGKey(i), split, 1)
-        params = {k: v[0] for k, v in params_b.items()}
-        shown = min(env.caps.max_steps, PLOT_MAX_STEPS)
-        traj = record_rollout(env, arrays, params, inits[0], env.caps, shown)
-        rollout = RolloutData.from_trajectory(traj, machine, env.dt)
-        scalars = {k: float(v) for k, v in params.items()}
         label = "_".join(f"{k}{v:g}" for k, v in fixed.items()) or ("train" if i == 0 else "test")
-        title = (f"{env.name}: " + ", ".join(f"{k} = {v:.3g}" for k, v in scalars.items())
-                 + f" ({verdict(env, traj, shown)})")
-        written.append(save_figure(plot_scene(env, rollout, scalars, title=title), out / f"rollout_{label}.png"))
-        written.append(save_figure(plot_actions(rollout, env.action_names, title=title), out / f"actions_{label}.png"))
+        scene, actions = episode_figures(env, machine, "test" if i else "train", fixed, jax.random.PRNGKey(i),
+                                         env.name)
+        written.append(save_figure(scene, out / f"rollout_{label}.png"))
+        written.append(save_figure(actions, out / f"actions_{label}.png"))
     if result.last_segments is not None and result.last_responsibilities is not None:
         names = [f"m{i}" for i in range(result.last_responsibilities.shape[1])]
         fig = plot_teaching(result.last_segments, result.last_responsibilities, env.dt, names,
