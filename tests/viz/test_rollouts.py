@@ -18,16 +18,16 @@ EXAMPLES = Path(__file__).resolve().parents[2] / "examples" / "policies"
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
-@pytest.mark.parametrize("name", ["quad", "quad_po", "mountain_car"])
+@pytest.mark.parametrize("name", ["quad", "quad_po", "mountain_car", "car"])
 def test_train_writes_the_rollout_plots_of_every_kind_of_parameter(name, tmp_path):
     """The quads' episodes carry their tunnel as array parameters (the plots used to fail on
-    them after learning had finished); the mountain car's are scalars."""
+    them after learning had finished); the mountain car's and the car's are scalars."""
     env = make(name)
     machine = StateMachine.load(EXAMPLES / f"{name}_authors.json")
     result = SimpleNamespace(last_segments=None, last_responsibilities=None)
     written = write_plots(env, machine, result, tmp_path)
-    assert [p.name for p in written] == ["rollout_train.png", "actions_train.png", "rollout_test.png",
-                                         "actions_test.png"]
+    labels = ["d13", "d12", "d11.2"] if name == "car" else ["train", "test"]  # the car's fixed gaps
+    assert [p.name for p in written] == [f"{kind}_{label}.png" for label in labels for kind in ("rollout", "actions")]
     assert all(p.read_bytes().startswith(PNG_MAGIC) for p in written)
 
 
