@@ -148,6 +148,8 @@ def test_train_flags_taking_a_value_or_off_reject_anything_else(capfd, tmp_path,
     ("--guard-features", "theta,omega", "unknown guard feature 'omega' for pendulum (features: theta, theta_dot)"),
     ("--learn-param", "mass", "--learn-param 'mass': expected NAME=VALUE or NAME=LOW:HIGH"),
     ("--learn-param", "weight=2", "unknown parameter 'weight' for env 'pendulum'"),
+    ("--refine-param", "mass", "--refine-param 'mass': expected NAME=VALUE or NAME=LOW:HIGH"),
+    ("--refine-param", "weight=2", "unknown parameter 'weight' for env 'pendulum'"),
 ])
 def test_train_policy_class_flags_are_validated(capfd, tmp_path, flag, value, expected):
     assert main(["train", "pendulum", "--out", str(tmp_path), flag, value]) == 2

@@ -113,3 +113,24 @@ def test_an_unknown_learning_parameter_is_refused():
     env = make("cartpole")
     with pytest.raises(UserInputError, match="unknown parameter 'angle'"):
         AdaptiveConfig(learn_params=(("angle", 0.1),)).resolved(env)
+
+
+def test_post_processing_episodes_take_the_refine_params_over_the_learn_params():
+    """refine.learn_params reach only the guard search's, refinement's and selection's
+    episodes: the quad's training tunnels under the test's infinite protocol, say."""
+    env = make("quad")
+    cfg = AdaptiveConfig.for_env(env).resolved(env)
+    assert cfg.refine.learn_params == ()
+    run = _Run(env, replace(cfg, validation_rollouts=4, refine=replace(cfg.refine, learn_params=(("infinite", 1.0),))),
+               seed=0)
+    assert run.refine_split["infinite"] == (1.0, 1.0) and run.refine_split["segments"] == (40.0, 40.0)
+    assert run.learn_split["infinite"] == (0.0, 0.0)
+    np.testing.assert_array_equal(np.asarray(run.val_params["infinite"]), 0.0)  # the loop keeps its protocol
+    # both layers: refine.learn_params win where they name the same parameter
+    cartpole = make("cartpole")
+    ccfg = AdaptiveConfig.for_env(cartpole).resolved(cartpole)
+    both = _Run(cartpole, replace(ccfg, validation_rollouts=4,
+                                  refine=replace(ccfg.refine, learn_params=(("angle_limit", 0.15),))), seed=0)
+    assert both.learn_split["angle_limit"] == (0.13, 0.13) and both.refine_split["angle_limit"] == (0.15, 0.15)
+    with pytest.raises(UserInputError, match="unknown parameter 'angle'"):
+        AdaptiveConfig(refine=RefineConfig(learn_params=(("angle", 0.1),))).resolved(cartpole)

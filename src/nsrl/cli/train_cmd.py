@@ -82,6 +82,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "refinement; repeatable); the reported training success keeps the training split "
                         "(default: the benchmark's, angle_limit=0.13 for the cartpole, none elsewhere; "
                         "'none' drops the benchmark's)")
+    p.add_argument("--refine-param", action="append", metavar="NAME=VALUE|NAME=LOW:HIGH",
+                   help="fix or re-range an episode parameter for the guard search's, refinement's and "
+                        "best-of selection's episodes only, over --learn-param (repeatable; default: the "
+                        "benchmark's, none; 'none' drops the benchmark's)")
     p.add_argument("--no-adapt", action="store_true",
                    help="ablation: the teacher is not pulled toward the student (plain imitation, thesis §5.3)")
     p.add_argument("--clearance-margin", type=_margin, default=None, metavar="M",
@@ -177,6 +181,9 @@ def config_from_args(args: argparse.Namespace, env: Env) -> AdaptiveConfig:
     if args.learn_param:
         cfg = replace(cfg, learn_params=() if args.learn_param == ["none"] else tuple(
             parse_param(text, "--learn-param") for text in args.learn_param))
+    if args.refine_param:
+        cfg = replace(cfg, refine=replace(cfg.refine, learn_params=() if args.refine_param == ["none"] else tuple(
+            parse_param(text, "--refine-param") for text in args.refine_param)))
     if args.max_iterations is not None:
         cfg = replace(cfg, max_iterations=args.max_iterations)
     if args.best_of is not None:

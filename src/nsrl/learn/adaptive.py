@@ -178,6 +178,7 @@ class AdaptiveConfig:
         student = replace(cfg.student, num_modes=cfg.num_modes, guard_atoms=cfg.guard_atoms,
                           guard_features=_feature_indices(env, cfg.guard_features))
         env.resolve_split("train", dict(cfg.learn_params))  # unknown parameters fail here
+        env.resolve_split("train", {**dict(cfg.learn_params), **dict(cfg.refine.learn_params)})
         _feature_indices(env, cfg.refine.guard_search_features)  # and unknown features here
         if cfg.validation_switches is not None and cfg.validation_switches < 1:
             raise UserInputError(f"validation switches must be positive, got {cfg.validation_switches}")
@@ -377,7 +378,7 @@ class AdaptiveTeaching:
         # The selection episodes: fresh draws of the learning split, the same for every run.
         run = results[0][1]
         params, inits = sample_episodes(env, jax.random.fold_in(jax.random.PRNGKey(seed), 30_000_000),
-                                        run.learn_split, cfg.refine.accept_episodes)
+                                        run.refine_split, cfg.refine.accept_episodes)
         scores = [mean_refinement_loss(env, result.machine, params, inits, run.refinement_caps(), cfg.time_weight,
                                        cfg.objective_weight, cfg.refine.failure_cost) for result, _ in results]
         kept = min(range(len(results)), key=lambda i: (scores[i][0], i))
@@ -449,6 +450,8 @@ class _Run:
         self.horizon = cfg.segments * self.max_segment_steps
         #: the episodes learning draws from: the training split with ``learn_params`` in place
         self.learn_split = env.resolve_split("train", dict(cfg.learn_params))
+        #: the episodes of the post-processing steps: ``refine.learn_params`` in place as well
+        self.refine_split = env.resolve_split("train", {**dict(cfg.learn_params), **dict(cfg.refine.learn_params)})
         self.val_params, self.val_inits = sample_episodes(
             env, jax.random.fold_in(self.key, 10_000_000), self.learn_split, cfg.validation_rollouts)
         # Resumable state.
@@ -599,20 +602,21 @@ class _Run:
     def refine(self, machine: StateMachine) -> tuple[GuardSearchResult | None, RefineResult | None]:
         """The guard-shape search (:mod:`nsrl.learn.guard_search`), then student refinement
         (:mod:`nsrl.learn.refine`) of its machine, each on two fresh draws of training
-        episodes, one to search on and one to accept on; ``None`` for a step that is off."""
+        episodes (with ``refine.learn_params`` in place), one to search on and one to accept on;
+        ``None`` for a step that is off."""
         key = jax.random.fold_in(self.key, 20_000_000)
         cfg = self.cfg.refine
-        accept = sample_episodes(self.env, jax.random.fold_in(key, 2), self.learn_split, cfg.accept_episodes)
+        accept = sample_episodes(self.env, jax.random.fold_in(key, 2), self.refine_split, cfg.accept_episodes)
         shaped = None
         if cfg.guard_search_rounds > 0:
-            shapes = sample_episodes(self.env, jax.random.fold_in(key, 3), self.learn_split, cfg.guard_search_episodes)
+            shapes = sample_episodes(self.env, jax.random.fold_in(key, 3), self.refine_split, cfg.guard_search_episodes)
             shaped = search_and_accept(self.env, machine, cfg.guard_search_rounds, shapes, accept,
                                        self.refinement_caps(), self.cfg.time_weight, self.cfg.objective_weight,
                                        cfg.failure_cost, self.cfg.guard_atoms, self.guard_search_features())
             machine = shaped.machine
         if cfg.generations == 0:
             return shaped, None
-        search = sample_episodes(self.env, jax.random.fold_in(key, 0), self.learn_split, cfg.episodes)
+        search = sample_episodes(self.env, jax.random.fold_in(key, 0), self.refine_split, cfg.episodes)
         return shaped, refine_machine(self.env, machine, cfg, jax.random.fold_in(key, 1), self.cfg.time_weight,
                                       search, accept, caps=self.refinement_caps(),
                                       objective_weight=self.cfg.objective_weight)

@@ -70,6 +70,12 @@ class RefineConfig:
     #: ``AdaptiveConfig.validation_switches`` it leaves the teaching loop alone, so only
     #: the post-processing steps are kept from buying training loss with chattering.
     max_switches: int | None = None
+    #: episode parameters fixed for the episodes of these post-processing steps (guard
+    #: search, refinement, their acceptance and best-of selection), over
+    #: ``AdaptiveConfig.learn_params``; e.g. ``(("infinite", 1.0),)`` scores the quad's
+    #: training tunnels under the test's protocol (stay safe for (N + 3)/2 s) while the
+    #: teaching loop keeps the finite one
+    learn_params: tuple[tuple[str, float | tuple[float, float]], ...] = ()
 
     def __post_init__(self) -> None:
         if self.max_switches is not None and self.max_switches < 1:
