@@ -135,8 +135,10 @@ def test_guard_features_and_validation_switch_flags():
     assert _config("cartpole", "--out", "unused", "--learn-param", "angle_limit=0.18",
                    "--learn-param", "length=0.4:0.6").learn_params == (("angle_limit", 0.18), ("length", (0.4, 0.6)))
     # post-processing episodes only: the loop's learn_params stay
-    cfg = _config("quad", "--out", "unused", "--refine-param", "infinite=1")
-    assert cfg.refine.learn_params == (("infinite", 1.0),) and cfg.learn_params == ()
+    cfg = _config("quad", "--out", "unused")
+    assert cfg.refine.learn_params == (("infinite", 1.0),) and cfg.learn_params == ()  # the quad's default
+    assert _config("quad", "--out", "unused", "--refine-param", "segments=30").refine.learn_params == (
+        ("segments", 30.0),)
     assert _config("quad", "--out", "unused", "--refine-param", "none").refine.learn_params == ()
 
 

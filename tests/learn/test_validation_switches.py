@@ -120,9 +120,9 @@ def test_post_processing_episodes_take_the_refine_params_over_the_learn_params()
     episodes: the quad's training tunnels under the test's infinite protocol, say."""
     env = make("quad")
     cfg = AdaptiveConfig.for_env(env).resolved(env)
-    assert cfg.refine.learn_params == ()
-    run = _Run(env, replace(cfg, validation_rollouts=4, refine=replace(cfg.refine, learn_params=(("infinite", 1.0),))),
-               seed=0)
+    assert cfg.refine.learn_params == (("infinite", 1.0),)  # the quad's default
+    assert AdaptiveConfig.for_env(make("acrobot")).refine.learn_params == ()
+    run = _Run(env, replace(cfg, validation_rollouts=4), seed=0)
     assert run.refine_split["infinite"] == (1.0, 1.0) and run.refine_split["segments"] == (40.0, 40.0)
     assert run.learn_split["infinite"] == (0.0, 0.0)
     np.testing.assert_array_equal(np.asarray(run.val_params["infinite"]), 0.0)  # the loop keeps its protocol

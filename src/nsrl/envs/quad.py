@@ -245,13 +245,22 @@ class Quad(TunnelQuad):
         # 41.5 s, over the 20 s of a training tunnel, 24 switches (seed 7's rewritten machine
         # switched 18 times per training episode and hit the cap in most test episodes). The
         # same budget on the validation episodes changed which students the loop kept, and
-        # test success fell on five of seeds 0–5; it is not set. On seeds 0–11 the test
-        # target is met on 10 (mean 0.922), against 9 (mean 0.858) with the position in the
-        # loop's guards and two rounds, and 2 (mean 0.606) without the search (BENCHMARKS.md,
-        # issue 4, sessions 19 and 20).
+        # test success fell on five of seeds 0–5; it is not set.
+        # The search, refinement and their acceptance score the training tunnels under the
+        # test's protocol (infinite: stay safe for (N + 3)/2 s, past the tunnel's end). Finite
+        # training episodes end at the goal, so they never show the states past an end where
+        # the test fails, and no rewrite that handles them lowers their loss: seed 7's descent
+        # kept `dx_floor ≤ 5.06 ∧ 5dy_floor ≥ 7.20` (test 0.757); scored under the infinite
+        # protocol its search turns it into `dx_floor ≤ 5.10 ∨ 5dy_floor ≤ 3.77` (0.932). The
+        # teaching loop keeps the finite protocol (under the infinite one no student solved
+        # every validation episode, session 17). On seeds 0–11 the test target is met on 10
+        # (mean 0.935, worst 0.869), against 10 with finite post-processing (mean 0.922, worst
+        # 0.757), 9 with the position in the loop's guards and two rounds (mean 0.858), and 2
+        # without the search (mean 0.606) (BENCHMARKS.md, issue 4, sessions 19 and 20).
         budget=(("guard_features", ("5dy_floor", "5dy_ceiling", "dx_ceiling", "dx_floor")),
                 ("refine.guard_search_rounds", 4), ("refine.max_switches", 24),
-                ("refine.guard_search_features", ("5dy_floor", "5dy_ceiling", "dx_ceiling", "dx_floor"))),
+                ("refine.guard_search_features", ("5dy_floor", "5dy_ceiling", "dx_ceiling", "dx_floor")),
+                ("refine.learn_params", (("infinite", 1.0),))),
     )
 
     def tunnel(self, key: Array) -> tuple[Array, Array]:
