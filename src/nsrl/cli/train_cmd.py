@@ -142,6 +142,11 @@ _margin = _or_off(float, "a number", lambda v: v >= 0, "non-negative")
 _depth_or_off = _or_off(int, "a positive integer", lambda v: v >= 1, "positive")
 
 
+def _episode_params(texts: list[str], flag: str) -> tuple[tuple[str, float | tuple[float, float]], ...]:
+    """The parameters of a repeatable ``NAME=VALUE`` flag; ``none`` alone drops the benchmark's."""
+    return () if texts == ["none"] else tuple(parse_param(text, flag) for text in texts)
+
+
 def _names_or_all(text: str) -> tuple[str, ...] | str:
     """An argparse type for ``--guard-features``: comma-separated names, or 'all'."""
     if text == "all":
@@ -179,11 +184,9 @@ def config_from_args(args: argparse.Namespace, env: Env) -> AdaptiveConfig:
         cfg = replace(cfg, validation_switches=None if args.validation_switches == "off"
                       else args.validation_switches)
     if args.learn_param:
-        cfg = replace(cfg, learn_params=() if args.learn_param == ["none"] else tuple(
-            parse_param(text, "--learn-param") for text in args.learn_param))
+        cfg = replace(cfg, learn_params=_episode_params(args.learn_param, "--learn-param"))
     if args.refine_param:
-        cfg = replace(cfg, refine=replace(cfg.refine, learn_params=() if args.refine_param == ["none"] else tuple(
-            parse_param(text, "--refine-param") for text in args.refine_param)))
+        cfg = replace(cfg, refine=replace(cfg.refine, learn_params=_episode_params(args.refine_param, "--refine-param")))
     if args.max_iterations is not None:
         cfg = replace(cfg, max_iterations=args.max_iterations)
     if args.best_of is not None:

@@ -177,8 +177,8 @@ class AdaptiveConfig:
         )
         student = replace(cfg.student, num_modes=cfg.num_modes, guard_atoms=cfg.guard_atoms,
                           guard_features=_feature_indices(env, cfg.guard_features))
-        env.resolve_split("train", dict(cfg.learn_params))  # unknown parameters fail here
-        env.resolve_split("train", {**dict(cfg.learn_params), **dict(cfg.refine.learn_params)})
+        env.resolve_split("train", dict(cfg.learn_params))  # unknown parameters fail here,
+        env.resolve_split("train", cfg.post_processing_params())  # and bad ranges in either layer
         _feature_indices(env, cfg.refine.guard_search_features)  # and unknown features here
         if cfg.validation_switches is not None and cfg.validation_switches < 1:
             raise UserInputError(f"validation switches must be positive, got {cfg.validation_switches}")
@@ -196,6 +196,11 @@ class AdaptiveConfig:
         if fallback is not None and fallback <= cfg.guard_atoms:
             fallback = None  # not a larger class: nothing to fall back to
         return replace(cfg, student=student, fallback_guard_atoms=fallback)
+
+    def post_processing_params(self) -> dict[str, float | tuple[float, float]]:
+        """Episode parameters of the guard search, refinement and best-of selection:
+        :attr:`learn_params`, overridden by ``refine.learn_params``."""
+        return {**dict(self.learn_params), **dict(self.refine.learn_params)}
 
     def attempts(self) -> list["AdaptiveConfig"]:
         """The resolved configurations tried in turn: this one, then, if set, the same with
@@ -451,7 +456,7 @@ class _Run:
         #: the episodes learning draws from: the training split with ``learn_params`` in place
         self.learn_split = env.resolve_split("train", dict(cfg.learn_params))
         #: the episodes of the post-processing steps: ``refine.learn_params`` in place as well
-        self.refine_split = env.resolve_split("train", {**dict(cfg.learn_params), **dict(cfg.refine.learn_params)})
+        self.refine_split = env.resolve_split("train", cfg.post_processing_params())
         self.val_params, self.val_inits = sample_episodes(
             env, jax.random.fold_in(self.key, 10_000_000), self.learn_split, cfg.validation_rollouts)
         # Resumable state.
