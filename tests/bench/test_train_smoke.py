@@ -20,8 +20,9 @@ from nsrl.programs.statemachine import Guard, StateMachine, Threshold
 
 TINY = ["--max-iterations", "1", "--teachers", "2", "--teacher-restarts", "4", "--teacher-steps", "2",
         "--reference-samples", "4", "--rho", "2", "--validation-rollouts", "4", "--eval-rollouts", "4",
-        "--refine-generations", "0", "--guard-search", "0", "--no-plots", "--quiet"]
-# refinement and the guard search: tests/cli/test_train_cmd.py, tests/learn/test_guard_search.py
+        "--refine-generations", "0", "--guard-search", "0", "--loop-split", "0", "--no-plots", "--quiet"]
+# refinement, the guard search and loop splitting: tests/cli/test_train_cmd.py, tests/learn/test_guard_search.py,
+# tests/learn/test_loop_split.py
 
 
 def _features_read(guard: Guard) -> set[int]:

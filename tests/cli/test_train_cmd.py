@@ -76,6 +76,23 @@ def test_a_refined_run_reports_the_refinement(tmp_path):
     assert provenance["config"]["refine"]["generations"] == 1
 
 
+def test_loop_split_flag_and_the_quad_po_default():
+    """--loop-split sets the rounds (2 for the quad_po, elsewhere 0); the quad_po's post-processing
+    keeps a clearance of 0.75 to its tunnel, its teaching loop and its test none."""
+    import pytest
+
+    from nsrl.errors import UserInputError
+
+    assert _config("quad_po", "--out", "unused").refine.loop_split_rounds == 2
+    assert _config("quad_po", "--out", "unused").refine.learn_params == (("clearance", 0.75),)
+    assert _config("quad_po", "--out", "unused").learn_params == ()
+    assert _config("quad", "--out", "unused").refine.loop_split_rounds == 0
+    assert _config("quad_po", "--out", "unused", "--loop-split", "0").refine.loop_split_rounds == 0
+    assert _config("pendulum", "--out", "unused", "--loop-split", "3").refine.loop_split_rounds == 3
+    with pytest.raises(UserInputError, match="--loop-split"):
+        _config("quad_po", "--out", "unused", "--loop-split", "-1")
+
+
 def test_guard_search_flag_and_its_report(tmp_path):
     """--guard-search sets the rounds (4 for the quad, 2 for the mountain car, elsewhere 0); a tiny run with
     it reports what the search did in eval.json and in the policy's provenance."""

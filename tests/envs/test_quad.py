@@ -144,6 +144,26 @@ def test_segment_count_is_validated(env):
         env.sample_params(jax.random.PRNGKey(0), {"segments": 500})
 
 
+def test_clearance_shrinks_the_safe_gap_but_not_what_the_sensors_see(env):
+    params = env.sample_params(jax.random.PRNGKey(0), "train")
+    assert float(params["clearance"]) == 0.0  # both splits demand none
+    demanding = env.sample_params(jax.random.PRNGKey(0), {"clearance": 0.5})
+    np.testing.assert_array_equal(demanding["floor"], params["floor"])  # same tunnel draw
+    floor, ceiling = float(params["floor"][2]), float(params["ceiling"][2])
+    x = X_OFFSET + 2.5  # the middle of segment 2
+    near_floor = jnp.asarray([x, floor + 0.3, 2.0, 0.0, 0.0])
+    near_ceiling = jnp.asarray([x, ceiling - 0.3, 2.0, 0.0, 0.0])
+    centre = jnp.asarray([x, 0.5 * (floor + ceiling), 2.0, 0.0, 0.0])
+    for state in (near_floor, near_ceiling):
+        assert float(env.safety_error(state, params)) == 0.0
+        # 0.3 inside the demanded 0.5: the centre point penetrates the raised box by 0.2
+        np.testing.assert_allclose(float(env.safety_error(state, demanding)), 0.2, atol=1e-5)
+    assert float(env.safety_error(centre, demanding)) == 0.0
+    np.testing.assert_array_equal(env.features(near_floor, demanding), env.features(near_floor, params))
+    with pytest.raises(EnvError, match="clearance"):
+        env.sample_params(jax.random.PRNGKey(0), {"clearance": 2.5})
+
+
 def tunnel_geometry(count):
     """Start and end x of every padded segment, and the mask of the real ones."""
     index = jnp.arange(MAX_SEGMENTS)

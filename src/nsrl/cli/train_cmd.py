@@ -101,6 +101,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "an And or an Or, an atom dropped) where that lowers the same closed-loop loss; kept only "
                         "if it also does on 1000 other training episodes (default: the benchmark's, 4 for the "
                         "quad, 2 for the mountain car, 0 elsewhere; 0 turns it off)")
+    p.add_argument("--loop-split", type=int, default=None, metavar="R",
+                   help="after refinement, unroll the machine's two-mode loop once and split it in two by a "
+                        "feature where the first pass ends (each feature but the one a single-atom closing guard "
+                        "reads), tuned block by block for R rounds; kept only if, on 1000 other training episodes, it lowers the loss and succeeds "
+                        "as often (default: the benchmark's, 2 for the quad_po, 0 elsewhere; 0 turns it off)")
     p.add_argument("--guard-search-features", type=_names_or_all, default=None, metavar="NAMES",
                    help="comma-separated features the guard search's new atoms may read, or 'all' for those the "
                         "guards may read (default: "
@@ -211,6 +216,10 @@ def config_from_args(args: argparse.Namespace, env: Env) -> AdaptiveConfig:
         if args.guard_search < 0:
             raise UserInputError(f"--guard-search must be 0 or more, got {args.guard_search}")
         cfg = replace(cfg, refine=replace(cfg.refine, guard_search_rounds=args.guard_search))
+    if args.loop_split is not None:
+        if args.loop_split < 0:
+            raise UserInputError(f"--loop-split must be 0 or more, got {args.loop_split}")
+        cfg = replace(cfg, refine=replace(cfg.refine, loop_split_rounds=args.loop_split))
     # Budget flags (small values make quick smoke runs).
     sizes = {"reference_samples": args.reference_samples, "rho": args.rho,
              "validation_rollouts": args.validation_rollouts}
@@ -262,6 +271,14 @@ def run(args: argparse.Namespace) -> int:
         r = result.refinement
         print(f"refinement {'kept' if r.accepted else 'not kept'}: acceptance-episode loss {r.loss_before:.4f} -> "
               f"{r.loss_after:.4f}, success {r.success_before:.3f} -> {r.success_after:.3f}")
+    if result.loop_split is not None:
+        s = result.loop_split
+        if s.feature is None:
+            print(f"loop split not tried: {s.reason}")
+        else:
+            print(f"loop split on {s.feature} at {s.threshold:.4g} {'kept' if s.accepted else 'not kept'}: "
+                  f"acceptance-episode loss {s.loss_before:.4f} -> {s.loss_after:.4f}, success "
+                  f"{s.success_before:.3f} -> {s.success_after:.3f}")
     for guard in result.tightened:
         print(f"clearance tightened {guard.describe()}")
     for r in result.runs:

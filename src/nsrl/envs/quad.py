@@ -60,6 +60,8 @@ INIT_NOISE = 0.04
 # the nominal vx = 2, (N + 3)/2 s.
 SURVIVAL_SPEED = 2.0
 MAX_SEGMENTS = 160
+#: the largest safety clearance an episode may demand (``params["clearance"]``)
+MAX_CLEARANCE = 2.0
 
 X, Y, VX, VY, TIME = range(5)
 
@@ -112,8 +114,10 @@ class TunnelQuad(Env):
 
     State ``(x, y, vx, vy, time)``; raw action ``(a0, a1)`` (target vertical speed and gain,
     both scaled by 0.4). Parameters: ``segments`` (tunnel length, integer-valued),
-    ``infinite`` (0 or 1, see the module docstring), ``floor`` and ``ceiling`` (heights of
-    the :data:`MAX_SEGMENTS` padded segments).
+    ``infinite`` (0 or 1, see the module docstring), ``clearance`` (how far the copter must
+    keep from floor and ceiling to be safe; 0 in both splits, a learner may raise it, as the
+    cartpole's ``angle_limit`` is lowered), ``floor`` and ``ceiling`` (heights of the
+    :data:`MAX_SEGMENTS` padded segments, as built: the sensors see the real tunnel).
     """
 
     state_names = ("x", "y", "vx", "vy", "time")
@@ -133,13 +137,18 @@ class TunnelQuad(Env):
         ranges = self.resolve_split(split)
         _check_range("segments", ranges["segments"], 1, MAX_SEGMENTS)
         _check_range("infinite", ranges["infinite"], 0, 1)
+        _check_range("clearance", ranges["clearance"], 0, MAX_CLEARANCE)
         k_count, k_infinite, k_tunnel = jax.random.split(key, 3)
+        k_clearance = jax.random.fold_in(key, 3)  # leaves the other draws as they were
         count = jnp.round(jax.random.uniform(k_count, (), minval=ranges["segments"][0],
                                              maxval=ranges["segments"][1]))
         infinite = jnp.round(jax.random.uniform(k_infinite, (), minval=ranges["infinite"][0],
                                                 maxval=ranges["infinite"][1]))
+        clearance = jax.random.uniform(k_clearance, (), minval=ranges["clearance"][0],
+                                       maxval=ranges["clearance"][1])
         floor, ceiling = self.tunnel(k_tunnel)
-        return {"segments": count, "infinite": infinite, "floor": floor, "ceiling": ceiling}
+        return {"segments": count, "infinite": infinite, "clearance": clearance, "floor": floor,
+                "ceiling": ceiling}
 
     def is_infinite(self, params: Params) -> Array:
         return params["infinite"] > 0.5
@@ -185,10 +194,12 @@ class TunnelQuad(Env):
         starts, ends, real, floor, ceiling = local_segments(x, params, 0.0)
         # Penetration of the centre point into a segment's floor or ceiling box is the
         # smallest distance to leave the box (negative outside: relu gives 0); only the
-        # segment holding x can be penetrated.
+        # segment holding x can be penetrated. A clearance c raises every floor box and lowers
+        # every ceiling box by c.
+        clearance = params["clearance"]
         inside_x = jnp.minimum(x - starts, ends - x)
-        below_floor = jax.nn.relu(jnp.minimum(inside_x, floor - y))
-        above_ceiling = jax.nn.relu(jnp.minimum(inside_x, y - ceiling))
+        below_floor = jax.nn.relu(jnp.minimum(inside_x, floor + clearance - y))
+        above_ceiling = jax.nn.relu(jnp.minimum(inside_x, y - ceiling + clearance))
         tunnel = jnp.sum(jnp.where(real, below_floor + above_ceiling, 0.0))
         world = jax.nn.relu(WORLD_BOTTOM - y) + jax.nn.relu(y - WORLD_TOP)
         return tunnel + WORLD_LIMIT_WEIGHT * world
@@ -219,8 +230,8 @@ class Quad(TunnelQuad):
     #: distance ahead to a floor above y (reference §3.2)
     feature_names = ("0.2x", "5dy_floor", "5dy_ceiling", "dx_ceiling", "dx_floor")
     splits: Mapping[str, Mapping[str, tuple[float, float]]] = {
-        "train": {"segments": (40.0, 40.0), "infinite": (0.0, 0.0)},
-        "test": {"segments": (80.0, 80.0), "infinite": (1.0, 1.0)},
+        "train": {"segments": (40.0, 40.0), "infinite": (0.0, 0.0), "clearance": (0.0, 0.0)},
+        "test": {"segments": (80.0, 80.0), "infinite": (1.0, 1.0), "clearance": (0.0, 0.0)},
     }
     # 50 mode switches, 100 steps · test_dt_scale 2 per mode; 5000 steps is the authors'
     # episode cap (the 41.5 s test survival takes 830).

@@ -34,14 +34,23 @@ class QuadPO(TunnelQuad):
     gym_id = "nsrl/QuadPO-v0"
     feature_names = ("0.2x", "y")
     splits: Mapping[str, Mapping[str, tuple[float, float]]] = {
-        "train": {"segments": (60.0, 60.0), "infinite": (0.0, 0.0)},
-        "test": {"segments": (120.0, 120.0), "infinite": (1.0, 1.0)},
+        "train": {"segments": (60.0, 60.0), "infinite": (0.0, 0.0), "clearance": (0.0, 0.0)},
+        "test": {"segments": (120.0, 120.0), "infinite": (1.0, 1.0), "clearance": (0.0, 0.0)},
     }
     # 50 mode switches, 100 steps · test_dt_scale 2 per mode, the authors' 5000-step cap
     # (the 61.5 s test survival takes 1230 steps).
     caps = EvalCaps(max_switches=50, steps_per_mode=200, max_steps=5000)
     learn_defaults = LearnDefaults(
-        num_modes=2, num_segments=10, steps_per_segment=50, guard_depth=1, time_weight=0.001
+        num_modes=2, num_segments=10, steps_per_segment=50, guard_depth=1, time_weight=0.001,
+        # After refinement, the learned climb/descend loop is unrolled once and split in two
+        # by a feature where the first descent ends (nsrl.learn.loop_split): the copter cannot
+        # sense its forward speed vx, so one loop's period, fixed in time, drifts from the
+        # tunnel's, fixed in x, over the 120 test segments; where the first pass ends tells the
+        # speed, and each of the two loops is tuned to its half of the range. Refinement and
+        # the split are scored with a clearance of 0.75 to floor and ceiling (the test keeps
+        # none): over the 60 training segments the drift is half the test's and nearly every
+        # machine survives it, while the clearance shows which ones keep away from the walls.
+        budget=(("refine.learn_params", (("clearance", 0.75),)), ("refine.loop_split_rounds", 2)),
     )
     centre_window = CENTRE_WINDOW
 

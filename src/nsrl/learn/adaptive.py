@@ -54,6 +54,7 @@ from nsrl.evaluation import sample_episodes
 from nsrl.learn.clearance import TightenedGuard, tighten_clearance_guards
 from nsrl.learn.em import ModeGaussians
 from nsrl.learn.guard_search import GuardSearchResult, search_and_accept
+from nsrl.learn.loop_split import LoopSplitResult, split_and_tune
 from nsrl.learn.loopfree import Plan, plan_actions, plan_from_segments, replay_plan
 from nsrl.learn.references import sample_references
 from nsrl.learn.refine import RefineConfig, RefineResult, mean_refinement_loss, refine_machine
@@ -180,6 +181,7 @@ class AdaptiveConfig:
         env.resolve_split("train", dict(cfg.learn_params))  # unknown parameters fail here,
         env.resolve_split("train", cfg.post_processing_params())  # and bad ranges in either layer
         _feature_indices(env, cfg.refine.guard_search_features)  # and unknown features here
+        _feature_indices(env, cfg.refine.loop_split_features)
         if cfg.validation_switches is not None and cfg.validation_switches < 1:
             raise UserInputError(f"validation switches must be positive, got {cfg.validation_switches}")
         if cfg.num_teachers < 1 or cfg.segments < 1 or cfg.steps_per_segment < 1 or cfg.max_iterations < 1:
@@ -299,6 +301,9 @@ class FitResult:
     #: what the guard-shape search before refinement did (``None``: it was off); its time
     #: counts in ``seconds_refinement``
     guard_search: GuardSearchResult | None = None
+    #: what loop splitting after refinement did (``None``: it was off); its time counts in
+    #: ``seconds_refinement``
+    loop_split: LoopSplitResult | None = None
     seconds_refinement: float = 0.0
     #: guard atoms of the returned machine's class, and the attempts given up before it
     guard_atoms: int | None = None
@@ -317,6 +322,7 @@ class FitResult:
                 "guard_atoms": self.guard_atoms, "earlier_attempts": [a.summary() for a in self.attempts],
                 "tightened_guards": [asdict(g) for g in self.tightened], "refinement": refinement,
                 "guard_search": None if self.guard_search is None else self.guard_search.to_dict(),
+                "loop_split": None if self.loop_split is None else self.loop_split.to_dict(),
                 "runs": [r.summary() for r in self.runs]}
 
     @property
@@ -421,11 +427,11 @@ class AdaptiveTeaching:
         cfg = stage
         result = replace(run.result(), seconds_before_resume=before, guard_atoms=stage.guard_atoms,
                          attempts=tuple(attempts))
-        if cfg.refine.generations > 0 or cfg.refine.guard_search_rounds > 0:
+        if cfg.refine.generations > 0 or cfg.refine.guard_search_rounds > 0 or cfg.refine.loop_split_rounds > 0:
             t0 = time.perf_counter()
-            shaped, refined = run.refine(result.machine)
-            machine = refined.machine if refined is not None else shaped.machine
-            result = replace(result, machine=machine, refinement=refined, guard_search=shaped,
+            shaped, refined, split = run.refine(result.machine)
+            machine = next(r.machine for r in (split, refined, shaped, result) if r is not None)
+            result = replace(result, machine=machine, refinement=refined, guard_search=shaped, loop_split=split,
                              seconds_refinement=time.perf_counter() - t0)
         if cfg.clearance_margin is None:
             return result, run
@@ -604,27 +610,34 @@ class _Run:
             machine, best = candidate, cost
         return replace(student, machine=machine)
 
-    def refine(self, machine: StateMachine) -> tuple[GuardSearchResult | None, RefineResult | None]:
-        """The guard-shape search (:mod:`nsrl.learn.guard_search`), then student refinement
-        (:mod:`nsrl.learn.refine`) of its machine, each on two fresh draws of training
-        episodes (with ``refine.learn_params`` in place), one to search on and one to accept on;
+    def refine(self, machine: StateMachine) -> tuple[GuardSearchResult | None, RefineResult | None,
+                                                     LoopSplitResult | None]:
+        """The guard-shape search (:mod:`nsrl.learn.guard_search`), student refinement
+        (:mod:`nsrl.learn.refine`) of its machine, then loop splitting
+        (:mod:`nsrl.learn.loop_split`) of the result, each on fresh draws of training episodes
+        (with ``refine.learn_params`` in place), one to search on and one to accept on;
         ``None`` for a step that is off."""
         key = jax.random.fold_in(self.key, 20_000_000)
         cfg = self.cfg.refine
         accept = sample_episodes(self.env, jax.random.fold_in(key, 2), self.refine_split, cfg.accept_episodes)
-        shaped = None
+        shaped = refined = split = None
         if cfg.guard_search_rounds > 0:
             shapes = sample_episodes(self.env, jax.random.fold_in(key, 3), self.refine_split, cfg.guard_search_episodes)
             shaped = search_and_accept(self.env, machine, cfg.guard_search_rounds, shapes, accept,
                                        self.refinement_caps(), self.cfg.time_weight, self.cfg.objective_weight,
                                        cfg.failure_cost, self.cfg.guard_atoms, self.guard_search_features())
             machine = shaped.machine
-        if cfg.generations == 0:
-            return shaped, None
         search = sample_episodes(self.env, jax.random.fold_in(key, 0), self.refine_split, cfg.episodes)
-        return shaped, refine_machine(self.env, machine, cfg, jax.random.fold_in(key, 1), self.cfg.time_weight,
-                                      search, accept, caps=self.refinement_caps(),
-                                      objective_weight=self.cfg.objective_weight)
+        if cfg.generations > 0:
+            refined = refine_machine(self.env, machine, cfg, jax.random.fold_in(key, 1), self.cfg.time_weight,
+                                     search, accept, caps=self.refinement_caps(),
+                                     objective_weight=self.cfg.objective_weight)
+            machine = refined.machine
+        if cfg.loop_split_rounds > 0:
+            features = _feature_indices(self.env, cfg.loop_split_features)
+            split = split_and_tune(self.env, machine, cfg, jax.random.fold_in(key, 4), self.cfg.time_weight,
+                                   self.cfg.objective_weight, search, accept, self.refinement_caps(), features)
+        return shaped, refined, split
 
     def tighten(self, machine: StateMachine, margin: float) -> tuple[StateMachine, list[TightenedGuard]]:
         """Clearance tightening on this run's validation episodes (the learning split)."""

@@ -76,8 +76,17 @@ class RefineConfig:
     #: training tunnels under the test's protocol (stay safe for (N + 3)/2 s) while the
     #: teaching loop keeps the finite one
     learn_params: tuple[tuple[str, float | tuple[float, float]], ...] = ()
+    #: rounds of block-wise tuning of a loop split after refinement (:mod:`nsrl.learn.loop_split`;
+    #: 0: off), generations per block and round, and the features a split may read (``None``:
+    #: every feature)
+    loop_split_rounds: int = 0
+    loop_split_generations: int = 20
+    loop_split_features: tuple[str, ...] | None = None
 
     def __post_init__(self) -> None:
+        if self.loop_split_rounds < 0 or self.loop_split_generations < 1:
+            raise ValueError(f"loop split needs rounds >= 0 and generations >= 1, got {self.loop_split_rounds} and "
+                             f"{self.loop_split_generations}")
         if self.max_switches is not None and self.max_switches < 1:
             raise ValueError(f"refinement switches must be positive, got {self.max_switches}")
         if self.guard_search_rounds < 0:
@@ -216,30 +225,62 @@ def refine_machine(env: Env, machine: StateMachine, cfg: RefineConfig, key: jax.
     """
     caps = caps or env.caps
     layout = _layout(machine)
-    base = compile_machine(machine)
-    dtype = base.mode_bias.dtype
-    losses = jax.jit(lambda v, p, x: _mean_losses(env, base, layout, v, p, x, caps, time_weight, objective_weight,
-                                                  cfg.failure_cost))
-    initial = jnp.asarray(layout.initial, dtype)
-    mean = layout.initial.copy()
+    losses = refinement_losses(env, machine, layout, caps, time_weight, objective_weight, cfg.failure_cost)
     std = np.where(layout.is_action, cfg.action_std,
                    np.maximum(cfg.threshold_std * np.abs(layout.initial), cfg.min_threshold_std))
-    best_vector, best_loss = layout.initial.copy(), float(losses(initial[None], *search)[0][0])
-    for generation in range(cfg.generations):
-        noise = np.asarray(jax.random.normal(jax.random.fold_in(key, generation), (cfg.population, mean.size)))
-        population = mean + std * noise
-        population[:, layout.is_action] = np.clip(population[:, layout.is_action], -ACTION_LIMIT, ACTION_LIMIT)
-        scores = np.asarray(losses(jnp.asarray(population, dtype), *search)[0], dtype=float)
-        elites = population[np.argsort(scores, kind="stable")[:cfg.elites]]
-        mean, std = elites.mean(axis=0), elites.std(axis=0) + 1e-3
-        if scores.min() < best_loss:
-            best_loss, best_vector = float(scores.min()), population[int(np.argmin(scores))]
+    best_vector, mean = cross_entropy(losses, layout, layout.initial, std, cfg, key, search)
     # The best sample is partly chosen by the search episodes' luck; the final mean of the
     # elites is the smoother estimate. The acceptance episodes decide between them.
     candidates = np.stack([layout.initial, best_vector, mean])
-    loss, success = (np.asarray(v, dtype=float) for v in losses(jnp.asarray(candidates, dtype), *accept))
+    loss, success = (np.asarray(v, dtype=float) for v in losses(jnp.asarray(candidates, losses.dtype), *accept))
     pick = 1 + int(np.argmin(loss[1:]))
     accepted = bool(loss[pick] < loss[0] - 1e-9 and success[pick] >= success[0])
     refined = with_parameters(machine, candidates[pick]) if accepted else machine
     return RefineResult(refined, accepted, float(loss[0]), float(loss[pick]), float(success[0]),
                         float(success[pick]), cfg.generations)
+
+
+class _Losses:
+    """Jitted mean refinement loss and success rate of parameter vectors (rows) of one machine."""
+
+    def __init__(self, env: Env, machine: StateMachine, layout: _Layout, caps: EvalCaps, time_weight: float,
+                 objective_weight: float, failure_cost: float) -> None:
+        base = compile_machine(machine)
+        self.dtype = base.mode_bias.dtype
+        self._run = jax.jit(lambda v, p, x: _mean_losses(env, base, layout, v, p, x, caps, time_weight,
+                                                         objective_weight, failure_cost))
+
+    def __call__(self, vectors: jax.Array, params: Params, inits: jax.Array) -> tuple[jax.Array, jax.Array]:
+        return self._run(vectors, params, inits)
+
+
+def refinement_losses(env: Env, machine: StateMachine, layout: _Layout, caps: EvalCaps, time_weight: float,
+                      objective_weight: float, failure_cost: float) -> _Losses:
+    """The refinement score of parameter vectors of ``machine`` (laid out by ``layout``)."""
+    return _Losses(env, machine, layout, caps, time_weight, objective_weight, failure_cost)
+
+
+def cross_entropy(losses: _Losses, layout: _Layout, start: np.ndarray, std: np.ndarray, cfg: RefineConfig,
+                  key: jax.Array, search: tuple[Params, jax.Array],
+                  ties: tuple[tuple[int, ...], ...] = ()) -> tuple[np.ndarray, np.ndarray]:
+    """Cross-entropy search from ``start`` with initial spread ``std`` (0 keeps a parameter
+    fixed) on the ``search`` episodes: ``cfg.generations`` generations of ``cfg.population``
+    samples, refitted to the ``cfg.elites`` best. Each group of ``ties`` moves together (every
+    member takes its first member's sample). Returns the best sample seen (``start`` if none
+    beat it) and the final mean."""
+    mask = np.asarray(std) > 0
+    mean, std = np.asarray(start, float).copy(), np.asarray(std, float)
+    best_vector = mean.copy()
+    best_loss = float(losses(jnp.asarray(mean[None], losses.dtype), *search)[0][0])
+    for generation in range(cfg.generations):
+        noise = np.asarray(jax.random.normal(jax.random.fold_in(key, generation), (cfg.population, mean.size)))
+        population = mean + std * noise
+        population[:, layout.is_action] = np.clip(population[:, layout.is_action], -ACTION_LIMIT, ACTION_LIMIT)
+        for group in ties:
+            population[:, list(group[1:])] = population[:, [group[0]]]
+        scores = np.asarray(losses(jnp.asarray(population, losses.dtype), *search)[0], dtype=float)
+        elites = population[np.argsort(scores, kind="stable")[:cfg.elites]]
+        mean, std = elites.mean(axis=0), (elites.std(axis=0) + 1e-3) * mask
+        if scores.min() < best_loss:
+            best_loss, best_vector = float(scores.min()), population[int(np.argmin(scores))]
+    return best_vector, mean
