@@ -160,21 +160,22 @@ def test_an_interrupted_run_is_resumed_from_its_checkpoint(smoke_run, tmp_path):
 
 
 def test_parallel_jobs_learn_the_sequential_policies_in_request_order(smoke_run, tmp_path):
-    # Two worker processes: pendulum is the longer run by the authors' times and starts
-    # first, but the table keeps the requested order, and the mountain-car policy is the
-    # one the sequential smoke run learned.
-    argv = ["bench", "control", "--envs", "mountain_car", "pendulum", "--seeds", "0", "--budget", "smoke",
+    # Two worker processes: the mountain car takes longer here (LEARN_SECONDS) and starts
+    # first, but the table keeps the requested order, and the mountain-car policy is the one
+    # the sequential smoke run learned.
+    assert control.LEARN_SECONDS["mountain_car"] > control.LEARN_SECONDS["pendulum"]
+    argv = ["bench", "control", "--envs", "pendulum", "mountain_car", "--seeds", "0", "--budget", "smoke",
             "--episodes", "20", "--out", str(tmp_path), "--jobs", "2", "--no-plots"]
     assert main(argv) == 0
     rows = json.loads((tmp_path / "results.json").read_text())["results"]
-    assert [(r["env"], r["cached"]) for r in rows] == [("mountain_car", False), ("pendulum", False)]
+    assert [(r["env"], r["cached"]) for r in rows] == [("pendulum", False), ("mountain_car", False)]
     out, _ = smoke_run
     sequential = json.loads((out / "mountain_car" / "adaptive" / "seed0" / "policy.json").read_text())
     parallel = json.loads((tmp_path / "mountain_car" / "adaptive" / "seed0" / "policy.json").read_text())
     assert parallel["modes"] == sequential["modes"] and parallel["transitions"] == sequential["transitions"]
-    assert rows[0]["test_success"] == json.loads((out / "results.json").read_text())["results"][0]["test_success"]
+    assert rows[1]["test_success"] == json.loads((out / "results.json").read_text())["results"][0]["test_success"]
     md = (tmp_path / "results.md").read_text()
-    assert md.index("| mountain_car |") < md.index("| pendulum |")
+    assert md.index("| pendulum |") < md.index("| mountain_car |")
 
 
 def test_parallel_jobs_need_methods_registered_on_import(tmp_path, monkeypatch, capsys):

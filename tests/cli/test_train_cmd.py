@@ -77,13 +77,13 @@ def test_a_refined_run_reports_the_refinement(tmp_path):
 
 
 def test_loop_split_flag_and_the_quad_po_default():
-    """--loop-split sets the rounds (2 for the quad_po, elsewhere 0); the quad_po's post-processing
+    """--loop-split sets the rounds (1 for the quad_po, elsewhere 0); the quad_po's post-processing
     keeps a clearance of 0.75 to its tunnel, its teaching loop and its test none."""
     import pytest
 
     from nsrl.errors import UserInputError
 
-    assert _config("quad_po", "--out", "unused").refine.loop_split_rounds == 2
+    assert _config("quad_po", "--out", "unused").refine.loop_split_rounds == 1
     assert _config("quad_po", "--out", "unused").refine.learn_params == (("clearance", 0.75),)
     assert _config("quad_po", "--out", "unused").learn_params == ()
     assert _config("quad", "--out", "unused").refine.loop_split_rounds == 0

@@ -9,7 +9,7 @@ import pytest
 from nsrl.envs import make
 from nsrl.evaluation import sample_episodes
 from nsrl.learn.loop_split import _blocks, _first_pass, _split_features, find_loop, split_and_tune, split_loop
-from nsrl.learn.refine import RefineConfig, _layout
+from nsrl.learn.refine import RefineConfig, parameter_layout
 from nsrl.programs.executor import compile_machine
 from nsrl.programs.statemachine import END, And, StateMachine, Threshold, Transition
 from nsrl.rollout import evaluate_batch
@@ -87,7 +87,7 @@ def test_a_split_never_reads_a_feature_the_closing_guard_pins(loop_machine):
 def test_blocks_cover_each_copy_and_tie_the_split_thresholds(loop_machine):
     split = split_loop(loop_machine, "m0", "m1", 0, 3.26)
     masks, ties = _blocks(split, "m0", "m1")
-    layout = _layout(split)
+    layout = parameter_layout(split)
     lo, hi, first, threshold = masks
     assert not np.any(lo & hi) and not np.any((lo | hi) & (first | threshold))
     actions = layout.num_actions // split.num_modes

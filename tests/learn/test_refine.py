@@ -10,7 +10,7 @@ import pytest
 from nsrl.envs import make
 from nsrl.evaluation import sample_episodes
 from nsrl.learn.adaptive import DEFAULT_REFINE_GENERATIONS, AdaptiveConfig
-from nsrl.learn.refine import RefineConfig, _layout, _with_vector, refine_machine, with_parameters
+from nsrl.learn.refine import RefineConfig, parameter_layout, _with_vector, refine_machine, with_parameters
 from nsrl.programs.executor import compile_machine
 from nsrl.programs.statemachine import (END, START, And, Linear, Mode, Or, StateMachine, Threshold,
                                         Transition)
@@ -32,7 +32,7 @@ def _mixed_machine() -> StateMachine:
 
 def test_the_layout_lists_every_action_and_atom_and_round_trips():
     machine = _mixed_machine()
-    layout = _layout(machine)
+    layout = parameter_layout(machine)
     # 3 modes × 2 actions, then the atoms left to right: 1 + 3 + 3 + 1 + 1
     assert layout.is_action.sum() == 6 and len(layout.initial) == 6 + 9
     np.testing.assert_allclose(layout.initial[6:], [-1.0, 0.3, 2.0, 0.5, 1.5, -0.7, 0.2, -1.0, 9.0])
@@ -43,7 +43,7 @@ def test_moving_the_vector_in_arrays_matches_compiling_the_rebuilt_machine():
     """The executor arrays of a candidate (what the search scores) are those of the machine
     the search writes back, for thresholds of both directions, linear atoms and n-ary nodes."""
     machine = _mixed_machine()
-    layout = _layout(machine)
+    layout = parameter_layout(machine)
     vector = layout.initial + np.random.default_rng(0).normal(0.0, 0.7, layout.initial.shape)
     moved = _with_vector(compile_machine(machine), layout, jnp.asarray(vector, jnp.float32))
     rebuilt = compile_machine(with_parameters(machine, vector))

@@ -51,6 +51,12 @@ BENCHMARKS = ("car", "quad", "quad_po", "pendulum", "cartpole", "acrobot", "moun
 #: The authors' synthesis times in seconds (reference §5.1, 10 parallel threads).
 AUTHORS_SECONDS = {"car": 336, "quad_po": 1161, "pendulum": 91, "cartpole": 1119, "mountain_car": 58,
                    "acrobot": 513, "quad": 7993, "swimmer": 3133}
+#: The longest learning wall time of each default run measured here (``--jobs 2`` on the
+#: 2-core machine, seeds 0 and 5, session 21, BENCHMARKS.md): with several jobs the longest
+#: start first, so that the swimmer, the slowest by far when it runs all its iterations, never
+#: starts last. The authors' times order them otherwise (their quad took longest).
+LEARN_SECONDS = {"swimmer": 1660, "acrobot": 524, "quad": 484, "quad_po": 466, "car": 201,
+                 "mountain_car": 172, "cartpole": 108, "pendulum": 59}
 #: Benchmarks whose goal error G and time to goal T_G are tabulated (thesis Fig. 6-5).
 GOAL_BENCHMARKS = ("acrobot", "mountain_car")
 #: One training and one test setting per benchmark for the plots ({} = a random draw).
@@ -184,7 +190,7 @@ def run_control(envs: Sequence[str], seeds: Sequence[int], methods: Sequence[str
 
     ``budget``: see the module docstring (one spec, ``METHOD:SPEC`` entries, or a mapping).
     ``jobs``: runs learned at once, each in its own process (1: one after another, in this
-    process). With several, the benchmarks the authors needed longest for (reference §5.1)
+    process). With several, the benchmarks that take longest here (:data:`LEARN_SECONDS`)
     start first, so that a long one does not start last; the table keeps the request order.
     """
     if episodes <= 0:
@@ -218,7 +224,7 @@ def run_control(envs: Sequence[str], seeds: Sequence[int], methods: Sequence[str
         for index, job in enumerate(queue):
             finished(index, run_job(job))
     else:
-        longest_first = sorted(enumerate(queue), key=lambda item: -AUTHORS_SECONDS.get(item[1].env, 0))
+        longest_first = sorted(enumerate(queue), key=lambda item: -LEARN_SECONDS.get(item[1].env, 0))
         context = multiprocessing.get_context("spawn")  # JAX's threads do not survive a fork
         with context.Pool(min(jobs, len(queue)), initializer=_start_worker) as pool:
             # Leaving the block (Ctrl-C, or a run that raised) terminates the workers.

@@ -104,8 +104,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--loop-split", type=int, default=None, metavar="R",
                    help="after refinement, unroll the machine's two-mode loop once and split it in two by a "
                         "feature where the first pass ends (each feature but the one a single-atom closing guard "
-                        "reads), tuned block by block for R rounds; kept only if, on 1000 other training episodes, it lowers the loss and succeeds "
-                        "as often (default: the benchmark's, 2 for the quad_po, 0 elsewhere; 0 turns it off)")
+                        "reads), tuned block by block for R rounds; kept only if, on 1000 other training "
+                        "episodes, it lowers the loss and succeeds as often (default: the benchmark's, 1 for the "
+                        "quad_po, 0 elsewhere; 0 turns it off)")
     p.add_argument("--guard-search-features", type=_names_or_all, default=None, metavar="NAMES",
                    help="comma-separated features the guard search's new atoms may read, or 'all' for those the "
                         "guards may read (default: "

@@ -50,7 +50,10 @@ class QuadPO(TunnelQuad):
         # the split are scored with a clearance of 0.75 to floor and ceiling (the test keeps
         # none): over the 60 training segments the drift is half the test's and nearly every
         # machine survives it, while the clearance shows which ones keep away from the walls.
-        budget=(("refine.learn_params", (("clearance", 0.75),)), ("refine.loop_split_rounds", 2)),
+        # Test success on seeds 0–5: 0.982–0.995 (0.968 on seed 4), against 0.618–0.740 before;
+        # a second round of block tuning gave the same (mean 0.985 both) at twice the cost
+        # (BENCHMARKS.md, issue 4, session 21).
+        budget=(("refine.learn_params", (("clearance", 0.75),)), ("refine.loop_split_rounds", 1)),
     )
     centre_window = CENTRE_WINDOW
 

@@ -24,7 +24,9 @@ If the loop ends with no student that solves every validation episode and
 (smaller guards first). The kept student's guard shapes may then be rewritten where that
 lowers its closed-loop task loss (``refine.guard_search_rounds``,
 :mod:`nsrl.learn.guard_search`), its parameters are refined on the same loss (``refine``,
-:mod:`nsrl.learn.refine`), and guards on obstacle clearances are moved to the
+:mod:`nsrl.learn.refine`), its two-mode loop may be unrolled once and split in two by a
+feature read where the first pass ends (``refine.loop_split_rounds``,
+:mod:`nsrl.learn.loop_split`), and guards on obstacle clearances are moved to the
 closest approach the validation episodes show to be safe plus a margin
 (``clearance_margin``, :mod:`nsrl.learn.clearance`). With ``best_of`` above 1 this whole
 pipeline runs that many times with different seeds, and the machine with the lowest

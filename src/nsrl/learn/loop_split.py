@@ -45,7 +45,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from nsrl.envs.base import Env, EvalCaps, Params
-from nsrl.learn.refine import RefineConfig, _layout, cross_entropy, refinement_losses, with_parameters
+from nsrl.learn.refine import RefineConfig, RefinementLosses, cross_entropy, parameter_layout, with_parameters
 from nsrl.programs.executor import compile_machine
 from nsrl.programs.statemachine import And, Guard, StateMachine, Threshold, Transition, guard_atoms
 from nsrl.rollout import record_rollout
@@ -136,16 +136,19 @@ def _first_pass(env: Env, machine: StateMachine, loop: tuple[str, str], params: 
         return None, np.zeros((0, len(machine.feature_names)))
     entry_index = Counter(firsts).most_common(1)[0][0]
     other_index = index[1] if entry_index == index[0] else index[0]
-    features = jax.vmap(env.features)
-    rows = []
+    episodes, steps_back = [], []
     for i, (row, n) in enumerate(zip(modes, lengths)):
         seq = row[:n]
         back = np.flatnonzero((seq[1:] == entry_index) & (seq[:-1] == other_index))
-        if back.size:
-            step = int(back[0]) + 1
-            state = jnp.asarray(np.asarray(traj.states)[i, step])[None]
-            rows.append(np.asarray(features(state, jax.tree_util.tree_map(lambda a: a[i:i + 1], sub)))[0])
-    return machine.mode_names[entry_index], np.asarray(rows).reshape(-1, len(machine.feature_names))
+        if back.size:  # the step whose mode is the entry mode again; its state decided the switch
+            episodes.append(i)
+            steps_back.append(int(back[0]) + 1)
+    if not episodes:
+        return machine.mode_names[entry_index], np.zeros((0, len(machine.feature_names)))
+    chosen = np.asarray(episodes)
+    states = np.asarray(traj.states)[chosen, np.asarray(steps_back)]
+    at_return = jax.vmap(env.features)(jnp.asarray(states), jax.tree_util.tree_map(lambda a: a[chosen], sub))
+    return machine.mode_names[entry_index], np.asarray(at_return)
 
 
 def _split_features(closing: Guard, num_features: int) -> tuple[int, ...]:
@@ -160,8 +163,8 @@ def _split_features(closing: Guard, num_features: int) -> tuple[int, ...]:
 
 def _blocks(machine: StateMachine, entry: str, other: str) -> tuple[list[np.ndarray], tuple[tuple[int, ...], ...]]:
     """Parameter masks of the blocks (lo loop, hi loop, first pass, split threshold) and the
-    groups of tied parameters, in the layout of :func:`nsrl.learn.refine._layout`."""
-    layout = _layout(machine)
+    groups of tied parameters, in the layout of :func:`nsrl.learn.refine.parameter_layout`."""
+    layout = parameter_layout(machine)
     num_actions = len(machine.action_names)
     owner: list[str] = [m.name for m in machine.modes for _ in range(num_actions)]
     split_atom: list[int] = []  # position of each atom within its guard; -1 for non-split edges
@@ -193,8 +196,8 @@ def split_and_tune(env: Env, machine: StateMachine, cfg: RefineConfig, key: jax.
     block on ``search``, and keep the best if the ``accept`` episodes prefer it to ``machine``
     (module docstring)."""
     rounds = cfg.loop_split_rounds
-    base_layout = _layout(machine)
-    base_losses = refinement_losses(env, machine, base_layout, caps, time_weight, objective_weight, cfg.failure_cost)
+    base_layout = parameter_layout(machine)
+    base_losses = RefinementLosses(env, machine, base_layout, caps, time_weight, objective_weight, cfg.failure_cost)
     loss0, success0 = (float(np.asarray(v)[0]) for v in
                        base_losses(jnp.asarray(base_layout.initial[None], base_losses.dtype), *accept))
 
@@ -213,8 +216,8 @@ def split_and_tune(env: Env, machine: StateMachine, cfg: RefineConfig, key: jax.
     best: tuple[float, float, StateMachine, int, float] | None = None
     for f in features:
         split = split_loop(machine, entry, other, f, float(np.median(returns[:, f])))
-        layout = _layout(split)
-        losses = refinement_losses(env, split, layout, caps, time_weight, objective_weight, cfg.failure_cost)
+        layout = parameter_layout(split)
+        losses = RefinementLosses(env, split, layout, caps, time_weight, objective_weight, cfg.failure_cost)
         masks, ties = _blocks(split, entry, other)
         std = np.where(layout.is_action, cfg.action_std,
                        np.maximum(cfg.threshold_std * np.abs(layout.initial), cfg.min_threshold_std))

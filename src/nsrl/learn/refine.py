@@ -115,7 +115,7 @@ class RefineResult:
 
 
 @dataclass(frozen=True)
-class _Layout:
+class ParameterLayout:
     """Where each searched parameter sits in the machine's arrays.
 
     Parameters are the K·A mode actions followed by one value per guard atom (a threshold's
@@ -132,7 +132,7 @@ class _Layout:
     is_action: np.ndarray  # bool mask over the vector
 
 
-def _layout(machine: StateMachine) -> _Layout:
+def parameter_layout(machine: StateMachine) -> ParameterLayout:
     """The searched parameters of ``machine`` and their places in its compiled arrays."""
     k, f = machine.num_modes, len(machine.feature_names)
     actions = np.array([m.bias for m in machine.modes], dtype=float).reshape(-1)
@@ -151,11 +151,11 @@ def _layout(machine: StateMachine) -> _Layout:
                 value.append(atom.bias)
     vector = np.concatenate([actions, np.asarray(value, dtype=float)])
     index = np.asarray(places, dtype=np.int32).reshape(-1, 3)
-    return _Layout(actions.size, index[:, 0], index[:, 1], index[:, 2], np.asarray(sign, float), vector,
+    return ParameterLayout(actions.size, index[:, 0], index[:, 1], index[:, 2], np.asarray(sign, float), vector,
                    np.arange(vector.size) < actions.size)
 
 
-def _with_vector(base: MachineArrays, layout: _Layout, vector: jax.Array) -> MachineArrays:
+def _with_vector(base: MachineArrays, layout: ParameterLayout, vector: jax.Array) -> MachineArrays:
     """``base`` with its mode actions and atom biases set from a parameter vector."""
     delta = vector - jnp.asarray(layout.initial, vector.dtype)
     mode_bias = base.mode_bias + delta[:layout.num_actions].reshape(base.mode_bias.shape)
@@ -175,8 +175,8 @@ def _rebuild_guard(guard: Guard, values: list[float]) -> Guard:
 
 
 def with_parameters(machine: StateMachine, vector: np.ndarray) -> StateMachine:
-    """``machine`` with the mode actions and atom parameters of ``vector`` (see :class:`_Layout`)."""
-    layout = _layout(machine)
+    """``machine`` with the mode actions and atom parameters of ``vector`` (see :class:`ParameterLayout`)."""
+    layout = parameter_layout(machine)
     a = len(machine.action_names)
     actions = np.asarray(vector[:layout.num_actions], float).reshape(machine.num_modes, a)
     modes = tuple(replace(m, bias=tuple(float(v) for v in actions[i])) for i, m in enumerate(machine.modes))
@@ -185,7 +185,7 @@ def with_parameters(machine: StateMachine, vector: np.ndarray) -> StateMachine:
     return replace(machine, modes=modes, transitions=transitions)
 
 
-def _mean_losses(env: Env, base: MachineArrays, layout: _Layout, vectors: jax.Array, params: Params,
+def _mean_losses(env: Env, base: MachineArrays, layout: ParameterLayout, vectors: jax.Array, params: Params,
                  inits: jax.Array, caps: EvalCaps, time_weight: float, objective_weight: float,
                  failure_cost: float) -> tuple[jax.Array, jax.Array]:
     """Mean refinement loss (task loss + failure cost) and success rate of each parameter
@@ -224,8 +224,8 @@ def refine_machine(env: Env, machine: StateMachine, cfg: RefineConfig, key: jax.
     ``time_weight`` and ``objective_weight`` weigh the task loss as the teacher's do.
     """
     caps = caps or env.caps
-    layout = _layout(machine)
-    losses = refinement_losses(env, machine, layout, caps, time_weight, objective_weight, cfg.failure_cost)
+    layout = parameter_layout(machine)
+    losses = RefinementLosses(env, machine, layout, caps, time_weight, objective_weight, cfg.failure_cost)
     std = np.where(layout.is_action, cfg.action_std,
                    np.maximum(cfg.threshold_std * np.abs(layout.initial), cfg.min_threshold_std))
     best_vector, mean = cross_entropy(losses, layout, layout.initial, std, cfg, key, search)
@@ -240,10 +240,11 @@ def refine_machine(env: Env, machine: StateMachine, cfg: RefineConfig, key: jax.
                         float(success[pick]), cfg.generations)
 
 
-class _Losses:
-    """Jitted mean refinement loss and success rate of parameter vectors (rows) of one machine."""
+class RefinementLosses:
+    """The refinement score of parameter vectors (rows) of one machine, laid out by ``layout``:
+    jitted mean refinement loss and success rate on given episodes."""
 
-    def __init__(self, env: Env, machine: StateMachine, layout: _Layout, caps: EvalCaps, time_weight: float,
+    def __init__(self, env: Env, machine: StateMachine, layout: ParameterLayout, caps: EvalCaps, time_weight: float,
                  objective_weight: float, failure_cost: float) -> None:
         base = compile_machine(machine)
         self.dtype = base.mode_bias.dtype
@@ -254,14 +255,8 @@ class _Losses:
         return self._run(vectors, params, inits)
 
 
-def refinement_losses(env: Env, machine: StateMachine, layout: _Layout, caps: EvalCaps, time_weight: float,
-                      objective_weight: float, failure_cost: float) -> _Losses:
-    """The refinement score of parameter vectors of ``machine`` (laid out by ``layout``)."""
-    return _Losses(env, machine, layout, caps, time_weight, objective_weight, failure_cost)
-
-
-def cross_entropy(losses: _Losses, layout: _Layout, start: np.ndarray, std: np.ndarray, cfg: RefineConfig,
-                  key: jax.Array, search: tuple[Params, jax.Array],
+def cross_entropy(losses: RefinementLosses, layout: ParameterLayout, start: np.ndarray, std: np.ndarray,
+                  cfg: RefineConfig, key: jax.Array, search: tuple[Params, jax.Array],
                   ties: tuple[tuple[int, ...], ...] = ()) -> tuple[np.ndarray, np.ndarray]:
     """Cross-entropy search from ``start`` with initial spread ``std`` (0 keeps a parameter
     fixed) on the ``search`` episodes: ``cfg.generations`` generations of ``cfg.population``
