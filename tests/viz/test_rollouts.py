@@ -47,4 +47,4 @@ def test_the_title_lists_the_scalar_parameters_and_the_verdict():
     scene, _ = episode_figures(quad, StateMachine.load(EXAMPLES / "quad_authors.json"), "train", {},
                                jax.random.PRNGKey(0), "quad")
     (title,) = [t for t in _titles(scene) if t.startswith("quad: ")]
-    assert title.startswith("quad: infinite = 0, segments = 40 (")  # no tunnel arrays
+    assert title.startswith("quad: clearance = 0, infinite = 0, segments = 40 (")  # no tunnel arrays
