@@ -45,7 +45,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from nsrl.envs.base import Env, EvalCaps, Params
-from nsrl.learn.refine import RefineConfig, RefinementLosses, cross_entropy, parameter_layout, with_parameters
+from nsrl.learn.refine import (RefineConfig, RefinementLosses, cross_entropy, initial_spread, parameter_layout,
+                               with_parameters)
 from nsrl.programs.executor import compile_machine
 from nsrl.programs.statemachine import And, Guard, StateMachine, Threshold, Transition, guard_atoms
 from nsrl.rollout import record_rollout
@@ -219,8 +220,7 @@ def split_and_tune(env: Env, machine: StateMachine, cfg: RefineConfig, key: jax.
         layout = parameter_layout(split)
         losses = RefinementLosses(env, split, layout, caps, time_weight, objective_weight, cfg.failure_cost)
         masks, ties = _blocks(split, entry, other)
-        std = np.where(layout.is_action, cfg.action_std,
-                       np.maximum(cfg.threshold_std * np.abs(layout.initial), cfg.min_threshold_std))
+        std = initial_spread(layout, cfg)
         vector = layout.initial.copy()
         block_cfg = replace(cfg, generations=cfg.loop_split_generations)
         for r in range(rounds):
@@ -229,8 +229,7 @@ def split_and_tune(env: Env, machine: StateMachine, cfg: RefineConfig, key: jax.
                 vector, _ = cross_entropy(losses, layout, vector, std * mask, block_cfg, block_key, search, ties)
         loss, success = (float(np.asarray(v)[0]) for v in losses(jnp.asarray(vector[None], losses.dtype), *accept))
         tuned = with_parameters(split, vector)
-        c = float(guard_atoms(next(t.guard for t in tuned.transitions
-                                   if t.source == f"{other}_first" and t.target == f"{entry}_hi"))[-1].threshold)
+        c = float(guard_atoms(tuned.guard(f"{other}_first", f"{entry}_hi"))[-1].threshold)
         if best is None or loss < best[0]:
             best = (loss, success, tuned, f, c)
     assert best is not None

@@ -226,9 +226,7 @@ def refine_machine(env: Env, machine: StateMachine, cfg: RefineConfig, key: jax.
     caps = caps or env.caps
     layout = parameter_layout(machine)
     losses = RefinementLosses(env, machine, layout, caps, time_weight, objective_weight, cfg.failure_cost)
-    std = np.where(layout.is_action, cfg.action_std,
-                   np.maximum(cfg.threshold_std * np.abs(layout.initial), cfg.min_threshold_std))
-    best_vector, mean = cross_entropy(losses, layout, layout.initial, std, cfg, key, search)
+    best_vector, mean = cross_entropy(losses, layout, layout.initial, initial_spread(layout, cfg), cfg, key, search)
     # The best sample is partly chosen by the search episodes' luck; the final mean of the
     # elites is the smoother estimate. The acceptance episodes decide between them.
     candidates = np.stack([layout.initial, best_vector, mean])
@@ -238,6 +236,13 @@ def refine_machine(env: Env, machine: StateMachine, cfg: RefineConfig, key: jax.
     refined = with_parameters(machine, candidates[pick]) if accepted else machine
     return RefineResult(refined, accepted, float(loss[0]), float(loss[pick]), float(success[0]),
                         float(success[pick]), cfg.generations)
+
+
+def initial_spread(layout: ParameterLayout, cfg: RefineConfig) -> np.ndarray:
+    """The search's initial spread of each parameter: ``cfg.action_std`` for mode actions,
+    ``cfg.threshold_std`` relative to each threshold's size (at least ``cfg.min_threshold_std``)."""
+    return np.where(layout.is_action, cfg.action_std,
+                    np.maximum(cfg.threshold_std * np.abs(layout.initial), cfg.min_threshold_std))
 
 
 class RefinementLosses:
