@@ -47,6 +47,13 @@ def test_objective_weight_flag_and_benchmark_defaults():
         AdaptiveConfig(objective_weight=float("nan")).resolved(make("quad"))
 
 
+def test_restart_cost_flag_and_the_swimmer_default():
+    assert _config("swimmer", "--out", "unused").restart_cost is None
+    assert _config("pendulum", "--out", "unused").restart_cost == 1.0
+    assert _config("swimmer", "--out", "unused", "--restart-cost", "2.5").restart_cost == 2.5
+    assert _config("pendulum", "--out", "unused", "--restart-cost", "off").restart_cost is None
+
+
 def test_refine_generations_flag_sets_the_refinement():
     assert _config("acrobot", "--out", "unused").refine.generations == DEFAULT_REFINE_GENERATIONS == 40
     assert _config("acrobot", "--out", "unused", "--refine-generations", "0").refine.generations == 0

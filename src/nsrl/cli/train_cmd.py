@@ -60,6 +60,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                         help="weight of the benchmark's per-step shaping objective in the task loss "
                              "(default: the benchmark's, 0 for the swimmer, 1 elsewhere)")
     p.add_argument("--max-iterations", type=int, default=None, help="teacher–student iterations (default 20)")
+    p.add_argument("--restart-cost", type=_margin, default=None, metavar="C",
+                   help="restart from scratch when the best validation cost is still above C three "
+                        "iterations after the last restart ('off': only after two iterations without "
+                        "improvement; default: the benchmark's, off for the swimmer, 1 elsewhere)")
     p.add_argument("--teachers", type=int, default=None, help="training initial states per iteration (default 10)")
     p.add_argument("--teacher-restarts", type=int, default=None,
                    help="optimized plans per teacher, warm starts included (default 24; must exceed rho + 1)")
@@ -197,6 +201,8 @@ def config_from_args(args: argparse.Namespace, env: Env) -> AdaptiveConfig:
         cfg = replace(cfg, max_iterations=args.max_iterations)
     if args.best_of is not None:
         cfg = replace(cfg, best_of=args.best_of)
+    if args.restart_cost is not None:
+        cfg = replace(cfg, restart_cost=None if args.restart_cost == "off" else args.restart_cost)
     if args.teachers is not None:
         cfg = replace(cfg, num_teachers=args.teachers)
     if args.no_adapt:

@@ -358,7 +358,7 @@ class Swimmer(Env):
     learn_defaults = LearnDefaults(
         num_modes=4, num_segments=20, steps_per_segment=20, guard_depth=2, time_weight=0.0, objective_weight=0.0,
         budget=(("num_teachers", 4), ("rho", 4), ("reference_samples", 20), ("validation_rollouts", 20),
-                ("max_iterations", 8), ("prune_edges", False), ("teacher.method", "cem"),
+                ("max_iterations", 8), ("restart_cost", None), ("prune_edges", False), ("teacher.method", "cem"),
                 ("teacher.restarts", 6), ("teacher.iterations", 10), ("teacher.cem_population", 32),
                 ("teacher.cem_elites", 6), ("refine.generations", 0)),
     )

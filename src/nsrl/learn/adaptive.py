@@ -14,7 +14,7 @@ cost (mean summed safety + final goal error) is below 0.01; after two iterations
 improvement stop if the best cost is below 0.1 *and* the best student solves every
 validation episode (the authors stop on the cost alone; we found runs that stopped with a
 student failing 14% of training episodes), otherwise restart from scratch; also restart if
-the best cost is above 1 three iterations after the last restart. After each iteration
+the best cost is above 1 (``restart_cost``) three iterations after the last restart. After each iteration
 half the teachers (``worst_teachers``) move to the worst validation episodes and the others
 get fresh training states; each fitted student loses every transition whose removal does not
 raise its validation cost (``prune_edges``).
@@ -104,6 +104,11 @@ class AdaptiveConfig:
     validation_rollouts: int = 100
     adapt: bool = True  #: False: plain imitation of independently optimized teachers (§5.3)
     stop_cost: float = 0.01
+    #: restart from scratch when the best validation cost is still above this three
+    #: iterations after the last restart (reference §2.5: 1); ``None``: restart only when the
+    #: cost has not improved for two iterations. The swimmer's cost is the distance short of its
+    #: goal (8 units), and a run still closing in (5.5, 2.7, 1.8) was restarted by it.
+    restart_cost: float | None = 1.0
     #: EM restarts per iteration (see :func:`nsrl.learn.student.candidate_inits`); the student
     #: with the lowest validation cost is kept. 1 = EM from the previous student's modes only.
     #: On the car, 5 rescued one seed and broke two others (students that chatter between
@@ -190,6 +195,8 @@ class AdaptiveConfig:
             raise UserInputError("teachers, segments, steps per segment and iterations must be positive")
         if not (math.isfinite(cfg.objective_weight) and cfg.objective_weight >= 0):
             raise UserInputError(f"the objective weight must be a non-negative number, got {cfg.objective_weight}")
+        if cfg.restart_cost is not None and not cfg.restart_cost >= 0:
+            raise UserInputError(f"the restart cost must be non-negative, got {cfg.restart_cost}")
         if cfg.best_of < 1:
             raise UserInputError(f"the number of learning runs must be positive, got {cfg.best_of}")
         if cfg.clearance_margin is not None and not cfg.clearance_margin >= 0:
@@ -683,7 +690,8 @@ class _Run:
             self.finished = True
         elif stale and self.best_cost < 0.1 and self.best_success >= 1.0:
             self.finished = True
-        elif (stale and self.since_restart >= 2) or (self.best_cost > 1.0 and self.since_restart >= 3):
+        elif (stale and self.since_restart >= 2) or (
+                cfg.restart_cost is not None and self.best_cost > cfg.restart_cost and self.since_restart >= 3):
             # Restart from scratch: new teachers, no student (reference §2.5).
             self.student, self.teacher_plans, self.worst = None, None, None
             self.since_restart = 0
@@ -742,6 +750,7 @@ class _Run:
         saved.setdefault("guard_features", None)  # written before guards could be restricted
         saved.setdefault("validation_switches", None)  # written before the validation switch budget
         saved.setdefault("learn_params", [])  # written before learning could change the training split
+        saved.setdefault("restart_cost", 1.0)  # written before the restart threshold was a setting
         if isinstance(saved.get("student"), dict):
             saved["student"].setdefault("guard_features", None)
         wanted = dict(json.loads(json.dumps(self.cfg.to_dict())), **after_loop)
