@@ -355,6 +355,10 @@ class Swimmer(Env):
     # still leaves. Without the term, seed 0's first teachers end 3.86 units short of the
     # goal on average instead of 5.96, seeds 0–4 and 6 fit their training split, and
     # seeds 0, 2 and 6 swim the test split (BENCHMARKS.md, issue 4, session 14).
+    # A run restarts only when its validation cost stalls (restart_cost None, session 22):
+    # the fixed rule (still above 1 after three iterations) restarted seed 5 at 1.79 and
+    # falling, and it learned nothing; without the rule it stops at 0.002 in iteration 7
+    # and swims the test split.
     learn_defaults = LearnDefaults(
         num_modes=4, num_segments=20, steps_per_segment=20, guard_depth=2, time_weight=0.0, objective_weight=0.0,
         budget=(("num_teachers", 4), ("rho", 4), ("reference_samples", 20), ("validation_rollouts", 20),

@@ -14,8 +14,8 @@ cost (mean summed safety + final goal error) is below 0.01; after two iterations
 improvement stop if the best cost is below 0.1 *and* the best student solves every
 validation episode (the authors stop on the cost alone; we found runs that stopped with a
 student failing 14% of training episodes), otherwise restart from scratch; also restart if
-the best cost is above 1 (``restart_cost``) three iterations after the last restart. After each iteration
-half the teachers (``worst_teachers``) move to the worst validation episodes and the others
+the best cost is above 1 (``restart_cost``; off for the swimmer) three iterations after the
+last restart. After each iteration half the teachers (``worst_teachers``) move to the worst validation episodes and the others
 get fresh training states; each fitted student loses every transition whose removal does not
 raise its validation cost (``prune_edges``).
 
