@@ -45,7 +45,7 @@ def test_resume_with_another_seed_is_refused(tmp_path):
     from nsrl.errors import UserInputError
 
     AdaptiveTeaching(replace(TINY, max_iterations=1)).fit(make("car"), seed=3, checkpoint_dir=tmp_path)
-    with pytest.raises(UserInputError, match="another seed"):
+    with pytest.raises(UserInputError, match=r"another seed.*seed \(checkpoint 3, now 4\)"):
         AdaptiveTeaching(TINY).fit(make("car"), seed=4, checkpoint_dir=tmp_path, resume=True)
 
 
@@ -91,6 +91,24 @@ def test_a_checkpoint_from_before_objective_weights_resumes_with_the_whole_objec
     path.write_text(json.dumps(state))
     with pytest.raises(UserInputError, match="configuration"):  # it ran with the whole objective
         AdaptiveTeaching(replace(TINY, objective_weight=0.0)).fit(env, seed=3, checkpoint_dir=tmp_path, resume=True)
+    resumed = AdaptiveTeaching(TINY).fit(env, seed=3, checkpoint_dir=tmp_path, resume=True)
+    assert resumed.machine.to_dict() == uninterrupted.machine.to_dict()
+
+
+def test_a_checkpoint_from_before_restart_costs_resumes_under_the_reference_rule(tmp_path, uninterrupted):
+    import json
+
+    from nsrl.errors import UserInputError
+
+    env = make("car")
+    AdaptiveTeaching(replace(TINY, max_iterations=1)).fit(env, seed=3, checkpoint_dir=tmp_path)
+    path = tmp_path / "checkpoint.json"
+    state = json.loads(path.read_text())
+    assert state["config"].pop("restart_cost") == 1.0
+    path.write_text(json.dumps(state))
+    # the refusal names the setting that differs, with both values
+    with pytest.raises(UserInputError, match=r"restart_cost \(checkpoint 1\.0, now None\)"):
+        AdaptiveTeaching(replace(TINY, restart_cost=None)).fit(env, seed=3, checkpoint_dir=tmp_path, resume=True)
     resumed = AdaptiveTeaching(TINY).fit(env, seed=3, checkpoint_dir=tmp_path, resume=True)
     assert resumed.machine.to_dict() == uninterrupted.machine.to_dict()
 

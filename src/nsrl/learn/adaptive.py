@@ -760,7 +760,11 @@ class _Run:
             saved["teacher"] = {**{k: v for k, v in wanted.get("teacher", {}).items() if k.startswith("cem_")},
                                 **teacher, "method": "adam"}
         if state.get("seed") != self.seed or saved != wanted:
-            raise UserInputError(f"checkpoint {path} was written with another seed or configuration")
+            differ = [f"seed (checkpoint {state.get('seed')}, now {self.seed})"] if state.get("seed") != self.seed else []
+            differ += [f"{k} (checkpoint {saved.get(k)!r}, now {wanted.get(k)!r})"
+                       for k in sorted(set(saved) | set(wanted)) if saved.get(k) != wanted.get(k)]
+            raise UserInputError(f"checkpoint {path} was written with another seed or configuration: "
+                                 + "; ".join(differ))
         self.iteration, self.since_restart = state["iteration"], state["since_restart"]
         self.best_cost, self.best_iteration = state["best_cost"], state["best_iteration"]
         self.best_success = state.get("best_success", 0.0)
