@@ -120,9 +120,13 @@ def test_reset_is_seeded_and_takes_a_split_or_params(car_gym):
     ({"seed": 1}, "unknown reset option"),
     ({"params": [11.2]}, "expected a mapping"),
 ])
-def test_bad_reset_options_are_user_errors(car_gym, options, message):
+def test_bad_reset_options_are_user_errors(options, message):
+    # Its own instance: Gymnasium's passive checker records only an env's first reset, and a
+    # first reset that raises would leave the shared fixture's checker with nothing to
+    # compare the next step against (a TypeError inside gymnasium 1.4 under some test orders).
+    env = gymnasium.make("nsrl/Car-v0")
     with pytest.raises(EnvError, match=message):
-        car_gym.reset(seed=0, options=options)
+        env.reset(seed=0, options=options)
 
 
 def test_reward_and_info_are_the_errors_of_the_new_state(car_gym):
