@@ -78,17 +78,26 @@ def test_a_checkpoint_from_before_teacher_methods_resumes_as_a_gradient_run(tmp_
             env, seed=3, checkpoint_dir=cem, resume=True)
 
 
+def _checkpoint_without(folder, key):
+    """A one-iteration checkpoint in ``folder`` as written before setting ``key`` existed;
+    returns the value it had."""
+    import json
+
+    AdaptiveTeaching(replace(TINY, max_iterations=1)).fit(make("car"), seed=3, checkpoint_dir=folder)
+    path = folder / "checkpoint.json"
+    state = json.loads(path.read_text())
+    value = state["config"].pop(key)
+    path.write_text(json.dumps(state))
+    return value
+
+
 def test_a_checkpoint_from_before_objective_weights_resumes_with_the_whole_objective(tmp_path, uninterrupted):
     import json
 
     from nsrl.errors import UserInputError
 
     env = make("car")
-    AdaptiveTeaching(replace(TINY, max_iterations=1)).fit(env, seed=3, checkpoint_dir=tmp_path)
-    path = tmp_path / "checkpoint.json"
-    state = json.loads(path.read_text())
-    assert state["config"].pop("objective_weight") == 1.0
-    path.write_text(json.dumps(state))
+    assert _checkpoint_without(tmp_path, "objective_weight") == 1.0
     with pytest.raises(UserInputError, match="configuration"):  # it ran with the whole objective
         AdaptiveTeaching(replace(TINY, objective_weight=0.0)).fit(env, seed=3, checkpoint_dir=tmp_path, resume=True)
     resumed = AdaptiveTeaching(TINY).fit(env, seed=3, checkpoint_dir=tmp_path, resume=True)
@@ -101,11 +110,7 @@ def test_a_checkpoint_from_before_restart_costs_resumes_under_the_reference_rule
     from nsrl.errors import UserInputError
 
     env = make("car")
-    AdaptiveTeaching(replace(TINY, max_iterations=1)).fit(env, seed=3, checkpoint_dir=tmp_path)
-    path = tmp_path / "checkpoint.json"
-    state = json.loads(path.read_text())
-    assert state["config"].pop("restart_cost") == 1.0
-    path.write_text(json.dumps(state))
+    assert _checkpoint_without(tmp_path, "restart_cost") == 1.0
     # the refusal names the setting that differs, with both values
     with pytest.raises(UserInputError, match=r"restart_cost \(checkpoint 1\.0, now None\)"):
         AdaptiveTeaching(replace(TINY, restart_cost=None)).fit(env, seed=3, checkpoint_dir=tmp_path, resume=True)
