@@ -467,6 +467,17 @@ class RLEval:
 PolicyFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
+def _evaluation_episodes(name: str, split: SplitSpec, episodes: int, seed: int,
+                         horizon: int | None) -> tuple[RLTask, tuple, float, int, Array]:
+    """The task, split ranges, step, step limit and per-episode keys of an evaluation."""
+    if episodes <= 0:
+        raise EnvError(f"the number of episodes must be positive, got {episodes}")
+    t = task(name)
+    limit = int(horizon if horizon is not None else t.horizon(split))
+    keys = jax.random.split(jax.random.PRNGKey(seed), episodes)
+    return t, _ranges_key(t.ranges(split)), t.dt(split), limit, keys
+
+
 def evaluate_policy(name: str, policy: PolicyFn, split: SplitSpec = "train", episodes: int = 1000,
                     seed: int = 0, horizon: int | None = None) -> RLEval:
     """Run ``episodes`` episodes of ``split`` in lock-step and score them.
@@ -475,13 +486,7 @@ def evaluate_policy(name: str, policy: PolicyFn, split: SplitSpec = "train", epi
     Boolean batch marking the first step of each episode to a batch of actions; finished
     episodes are frozen (their actions ignored).
     """
-    if episodes <= 0:
-        raise EnvError(f"the number of episodes must be positive, got {episodes}")
-    t = task(name)
-    ranges = _ranges_key(t.ranges(split))
-    dt = t.dt(split)
-    limit = int(horizon if horizon is not None else t.horizon(split))
-    keys = jax.random.split(jax.random.PRNGKey(seed), episodes)
+    t, ranges, dt, limit, keys = _evaluation_episodes(name, split, episodes, seed, horizon)
     ep, params, obs = jax.vmap(lambda k: _reset(t, k, ranges))(keys)
     step = _batched_step(t, dt)
     done = np.zeros(episodes, bool)
@@ -519,13 +524,7 @@ def evaluate_jax_policy(name: str, apply: JaxPolicyFn, weights: Any, carry: Any,
     freezing of finished episodes and scores as :func:`evaluate_policy`; the loop stops when
     every episode has ended. ``apply`` must be hashable (a module-level function).
     """
-    if episodes <= 0:
-        raise EnvError(f"the number of episodes must be positive, got {episodes}")
-    t = task(name)
-    ranges = _ranges_key(t.ranges(split))
-    dt = t.dt(split)
-    limit = int(horizon if horizon is not None else t.horizon(split))
-    keys = jax.random.split(jax.random.PRNGKey(seed), episodes)
+    t, ranges, dt, limit, keys = _evaluation_episodes(name, split, episodes, seed, horizon)
     ep, goal, returns, length = _jax_rollout(t, dt, ranges, apply, weights, carry, keys, jnp.asarray(limit))
     safety, goal = np.asarray(ep.safety, float), np.asarray(goal, float)
     return _score(name, split, dt, safety, goal, np.asarray(returns, float), np.asarray(length))
