@@ -160,7 +160,8 @@ def test_guard_features_and_validation_switch_flags():
                    "--learn-param", "length=0.4:0.6").learn_params == (("angle_limit", 0.18), ("length", (0.4, 0.6)))
     # post-processing episodes only: the loop's learn_params stay
     cfg = _config("quad", "--out", "unused")
-    assert cfg.refine.learn_params == (("infinite", 1.0),) and cfg.learn_params == ()  # the quad's default
+    assert cfg.refine.learn_params == (("infinite", 1.0), ("segments", (30.0, 40.0)))  # the quad's default
+    assert cfg.learn_params == ()
     assert _config("quad", "--out", "unused", "--refine-param", "segments=30").refine.learn_params == (
         ("segments", 30.0),)
     assert _config("quad", "--out", "unused", "--refine-param", "none").refine.learn_params == ()

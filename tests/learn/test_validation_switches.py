@@ -6,6 +6,7 @@ from __future__ import annotations
 from dataclasses import replace
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
@@ -120,11 +121,17 @@ def test_post_processing_episodes_take_the_refine_params_over_the_learn_params()
     episodes: the quad's training tunnels under the test's infinite protocol, say."""
     env = make("quad")
     cfg = AdaptiveConfig.for_env(env).resolved(env)
-    assert cfg.refine.learn_params == (("infinite", 1.0),)  # the quad's default
+    assert cfg.refine.learn_params == (("infinite", 1.0), ("segments", (30.0, 40.0)))  # the quad's default
     assert AdaptiveConfig.for_env(make("acrobot")).refine.learn_params == ()
     run = _Run(env, replace(cfg, validation_rollouts=4), seed=0)
-    assert run.refine_split["infinite"] == (1.0, 1.0) and run.refine_split["segments"] == (40.0, 40.0)
-    assert run.learn_split["infinite"] == (0.0, 0.0)
+    assert run.refine_split["infinite"] == (1.0, 1.0) and run.refine_split["segments"] == (30.0, 40.0)
+    assert run.learn_split["infinite"] == (0.0, 0.0) and run.learn_split["segments"] == (40.0, 40.0)
+    # the post-processing's tunnels end at whole segments all over 30..40, the loop's at 40
+    counts = jax.vmap(lambda k: env.sample_params(k, run.refine_split)["segments"])(
+        jax.random.split(jax.random.PRNGKey(0), 200))
+    counts = np.asarray(counts)
+    assert set(np.unique(counts)) <= set(range(30, 41)) and len(np.unique(counts)) == 11
+    np.testing.assert_array_equal(np.asarray(run.val_params["segments"]), 40.0)
     np.testing.assert_array_equal(np.asarray(run.val_params["infinite"]), 0.0)  # the loop keeps its protocol
     # both layers: refine.learn_params win where they name the same parameter
     cartpole = make("cartpole")

@@ -89,7 +89,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--refine-param", action="append", metavar="NAME=VALUE|NAME=LOW:HIGH",
                    help="fix or re-range an episode parameter for the guard search's, refinement's and "
                         "best-of selection's episodes only, over --learn-param (repeatable; default: the "
-                        "benchmark's, infinite=1 for the quad, none elsewhere; 'none' drops the benchmark's)")
+                        "benchmark's, infinite=1 and segments=30:40 for the quad, clearance=0.75 for the "
+                        "quad_po, none elsewhere; 'none' drops the benchmark's)")
     p.add_argument("--no-adapt", action="store_true",
                    help="ablation: the teacher is not pulled toward the student (plain imitation, thesis §5.3)")
     p.add_argument("--clearance-margin", type=_margin, default=None, metavar="M",
