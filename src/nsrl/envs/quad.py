@@ -277,7 +277,9 @@ class Quad(TunnelQuad):
         # On seeds 0–11 test success goes from 10 of 12 at the target (mean 0.935, worst
         # 0.869) to 12 of 12 (mean 0.981, worst 0.953); cuts at 20–40 gave 11 of 12 (mean
         # 0.954, worst 0.874). Training success, on uncut finite tunnels, falls on some seeds
-        # (mean 0.981 → 0.972, worst 0.935 → 0.924).
+        # (mean 0.981 → 0.972, worst 0.935 → 0.924). The range was chosen on those test
+        # numbers; on held-out seeds 12–14 test success is 0.881, 0.966, 0.982 (0.827, 0.793,
+        # 0.880 on whole tunnels).
         budget=(("guard_features", ("5dy_floor", "5dy_ceiling", "dx_ceiling", "dx_floor")),
                 ("refine.guard_search_rounds", 4), ("refine.max_switches", 24),
                 ("refine.guard_search_features", ("5dy_floor", "5dy_ceiling", "dx_ceiling", "dx_floor")),
