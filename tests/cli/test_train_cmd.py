@@ -156,6 +156,9 @@ def test_guard_features_and_validation_switch_flags():
     assert _config("car", "--out", "unused").student.guard_features is None
     assert _config("cartpole", "--out", "unused").learn_params == (("angle_limit", 0.13),)
     assert _config("cartpole", "--out", "unused", "--learn-param", "none").learn_params == ()
+    # the cartpole's post-processing scores its episodes at a tighter angle limit, with two guard rewrites
+    cfg = _config("cartpole", "--out", "unused")
+    assert cfg.refine.learn_params == (("angle_limit", 0.08),) and cfg.refine.guard_search_rounds == 2
     assert _config("cartpole", "--out", "unused", "--learn-param", "angle_limit=0.18",
                    "--learn-param", "length=0.4:0.6").learn_params == (("angle_limit", 0.18), ("length", (0.4, 0.6)))
     # post-processing episodes only: the loop's learn_params stay

@@ -107,6 +107,39 @@ def test_refinement_lowers_the_loss_of_a_weak_machine_and_is_kept():
     assert all(abs(m.bias[0]) <= 5.0 for m in result.machine.modes)
 
 
+def _cartpole_seed8_loop() -> StateMachine:
+    """The student of ``nsrl train cartpole --seed 8``'s teaching loop (at commit 62ce22c),
+    before post-processing: safe within 0.13 rad on the short pole, it swings to 0.12 rad."""
+    modes = (Mode("m0", (3.2937,)), Mode("m1", (-3.5236,)))
+    transitions = (
+        Transition(START, "m0", Threshold(2, ">=", -0.1440)),
+        Transition(START, "m1", Threshold(2, "<=", -0.1440)),
+        Transition("m0", "m1", Or((Threshold(2, "<=", -0.1366), Threshold(3, "<=", -5.8646)))),
+        Transition("m1", "m0", And((Threshold(2, ">=", -0.1919), Threshold(3, ">=", -1.9296)))),
+    )
+    return StateMachine(modes, transitions, ("x", "v", "10theta", "5omega"), ("force",))
+
+
+def test_refinement_at_a_tighter_angle_limit_shrinks_the_cartpoles_swing():
+    """Scored at 0.08 rad (the cartpole's ``refine.learn_params``), refinement finds a machine
+    that keeps the short pole within 0.08 rad; at 0.13 every candidate scored the same."""
+    env = make("cartpole")
+    machine = _cartpole_seed8_loop()
+    tight = {"length": (0.5, 0.5), "duration": (5.0, 5.0), "angle_limit": (0.08, 0.08)}
+    search = sample_episodes(env, jax.random.PRNGKey(0), tight, 32)
+    accept = sample_episodes(env, jax.random.PRNGKey(1), tight, 64)
+    cfg = RefineConfig(generations=6, population=16, elites=4, episodes=32, accept_episodes=64)
+    result = refine_machine(env, machine, cfg, jax.random.PRNGKey(2), 0.01, search, accept)
+    assert result.accepted and result.success_after > result.success_before
+    fresh = sample_episodes(env, jax.random.PRNGKey(3), tight, 100)
+    before = evaluate_batch(env, compile_machine(machine), *fresh, env.caps).success.mean()
+    after = evaluate_batch(env, compile_machine(result.machine), *fresh, env.caps).success.mean()
+    assert float(before) < 0.5 < float(after)
+    # and it still balances on the training split's own limit
+    train = sample_episodes(env, jax.random.PRNGKey(4), "train", 100)
+    assert bool(evaluate_batch(env, compile_machine(result.machine), *train, env.caps).success.all())
+
+
 def test_without_generations_nothing_is_accepted_and_the_machine_is_returned():
     env = make("mountain_car")
     machine = _weak_pump()

@@ -90,7 +90,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="fix or re-range an episode parameter for the guard search's, refinement's and "
                         "best-of selection's episodes only, over --learn-param (repeatable; default: the "
                         "benchmark's, infinite=1 and segments=30:40 for the quad, clearance=0.75 for the "
-                        "quad_po, none elsewhere; 'none' drops the benchmark's)")
+                        "quad_po, angle_limit=0.08 for the cartpole, none elsewhere; 'none' drops the "
+                        "benchmark's)")
     p.add_argument("--no-adapt", action="store_true",
                    help="ablation: the teacher is not pulled toward the student (plain imitation, thesis §5.3)")
     p.add_argument("--clearance-margin", type=_margin, default=None, metavar="M",
@@ -105,7 +106,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="before refinement, up to R rounds that each rewrite one guard's atoms (a new atom, "
                         "an And or an Or, an atom dropped) where that lowers the same closed-loop loss; kept only "
                         "if it also does on 1000 other training episodes (default: the benchmark's, 4 for the "
-                        "quad, 2 for the mountain car, 0 elsewhere; 0 turns it off)")
+                        "quad, 2 for the mountain car and the cartpole, 0 elsewhere; 0 turns it off)")
     p.add_argument("--loop-split", type=int, default=None, metavar="R",
                    help="after refinement, unroll the machine's two-mode loop once and split it in two by a "
                         "feature where the first pass ends (each feature but the one a single-atom closing guard "

@@ -60,9 +60,15 @@ class Cartpole(Env):
         # that chatter past it ran into that cap at test. Learning keeps a margin of 0.08 rad
         # to the angle limit: machines that swing to within it of 0.21 rad on the short pole
         # swung past 0.21 on the long one, by up to half as much again (BENCHMARKS.md,
-        # issue 4, sessions 16 and 17).
+        # issue 4, sessions 16 and 17). The guard search and refinement score their episodes
+        # at 0.08 rad: at 0.13 every safe machine scores the same, so neither step could shrink
+        # a swing that stays inside 0.13 on the short pole and passes 0.21 on the long one
+        # (seed 8: 0.12 rad in training); at 0.08 the swing past it is the loss. Two guard
+        # rewrites also let a machine whose switches both need the pole leaning right switch
+        # on either side (seed 22; BENCHMARKS.md, issue 4, session 24).
         budget=(("guard_features", ("10theta", "5omega")), ("validation_switches", 166),
-                ("learn_params", (("angle_limit", 0.13),))),
+                ("learn_params", (("angle_limit", 0.13),)), ("refine.guard_search_rounds", 2),
+                ("refine.learn_params", (("angle_limit", 0.08),))),
     )
 
     def init(self, key: Array, params: Params) -> Array:

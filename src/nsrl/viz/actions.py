@@ -12,7 +12,7 @@ from collections.abc import Sequence
 from matplotlib.figure import Figure
 
 from nsrl.viz.data import RolloutData
-from nsrl.viz.figures import draw_by_mode, mode_legend_handles, new_figure
+from nsrl.viz.figures import draw_by_mode, finish_time_figure, new_figure
 
 
 def plot_actions(rollout: RolloutData, action_names: Sequence[str], title: str | None = None) -> Figure:
@@ -24,10 +24,4 @@ def plot_actions(rollout: RolloutData, action_names: Sequence[str], title: str |
     for j, (ax, name) in enumerate(zip(axes, action_names)):
         draw_by_mode(ax, times, rollout.actions[:, j], rollout.modes, per_step=True)
         ax.set_ylabel(name)
-        ax.grid(alpha=0.3)
-    axes[-1].set_xlabel("time (s)")
-    fig.legend(handles=mode_legend_handles(rollout.mode_names), loc="outside lower center", fontsize=8,
-               ncols=min(len(rollout.mode_names), 8))
-    if title is not None:
-        fig.suptitle(title, fontsize=10)
-    return fig
+    return finish_time_figure(fig, axes, rollout.mode_names, title)

@@ -52,6 +52,19 @@ def mode_legend_handles(mode_names: Sequence[str]) -> list[Patch]:
     return [Patch(color=mode_color(i), label=name) for i, name in enumerate(mode_names)]
 
 
+def finish_time_figure(fig: Figure, axes: Sequence[Axes], mode_names: Sequence[str], title: str | None) -> Figure:
+    """Grid every subplot of a stack against time, label the bottom one's time axis, add the
+    mode legend below the stack and ``title`` above it; returns ``fig``."""
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("time (s)")
+    fig.legend(handles=mode_legend_handles(mode_names), loc="outside lower center", fontsize=8,
+               ncols=min(len(mode_names), 8))
+    if title is not None:
+        fig.suptitle(title, fontsize=10)
+    return fig
+
+
 def new_figure(width: float, height: float) -> Figure:
     """A figure drawn by the Agg renderer (no display needed)."""
     fig = Figure(figsize=(width, height), layout="constrained")
