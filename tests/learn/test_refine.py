@@ -125,7 +125,10 @@ def test_refinement_at_a_tighter_angle_limit_shrinks_the_cartpoles_swing():
     that keeps the short pole within 0.08 rad; at 0.13 every candidate scored the same."""
     env = make("cartpole")
     machine = _cartpole_seed8_loop()
-    tight = {"length": (0.5, 0.5), "duration": (5.0, 5.0), "angle_limit": (0.08, 0.08)}
+    # the training split with the cartpole's post-processing parameters (angle_limit 0.08)
+    tight = {**env.splits["train"],
+             **{name: (value, value) for name, value in AdaptiveConfig.for_env(env).refine.learn_params}}
+    assert tight["angle_limit"] == (0.08, 0.08)
     search = sample_episodes(env, jax.random.PRNGKey(0), tight, 32)
     accept = sample_episodes(env, jax.random.PRNGKey(1), tight, 64)
     cfg = RefineConfig(generations=6, population=16, elites=4, episodes=32, accept_episodes=64)
