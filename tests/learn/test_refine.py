@@ -125,9 +125,8 @@ def test_refinement_at_a_tighter_angle_limit_shrinks_the_cartpoles_swing():
     that keeps the short pole within 0.08 rad; at 0.13 every candidate scored the same."""
     env = make("cartpole")
     machine = _cartpole_seed8_loop()
-    # the training split with the cartpole's post-processing parameters (angle_limit 0.08)
-    tight = {**env.splits["train"],
-             **{name: (value, value) for name, value in AdaptiveConfig.for_env(env).refine.learn_params}}
+    # the episodes the cartpole's post-processing draws from (the training split at angle_limit 0.08)
+    tight = env.resolve_split("train", AdaptiveConfig.for_env(env).post_processing_params())
     assert tight["angle_limit"] == (0.08, 0.08)
     search = sample_episodes(env, jax.random.PRNGKey(0), tight, 32)
     accept = sample_episodes(env, jax.random.PRNGKey(1), tight, 64)
