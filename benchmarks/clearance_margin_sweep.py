@@ -20,12 +20,15 @@ from nsrl.programs.statemachine import StateMachine, Threshold
 
 
 def untightened(machine: StateMachine) -> StateMachine:
-    """The machine with EM's thresholds back on every guard that tightening moved."""
+    """The machine with EM's guards back where tightening moved or the rewrite replaced them."""
     for guard in machine.provenance.get("tightened_guards", []):
         old = machine.guard(guard["source"], guard["target"])
         assert isinstance(old, Threshold)
         machine = machine.replace_guard(guard["source"], guard["target"],
                                         Threshold(old.feature, old.op, guard["learned"]))
+    for guard in reversed(machine.provenance.get("rewritten_guards", [])):
+        feature = machine.feature_names.index(guard["feature"])
+        machine = machine.replace_guard(guard["source"], guard["target"], Threshold(feature, ">=", guard["learned"]))
     return machine
 
 
@@ -42,7 +45,7 @@ def main(argv: list[str]) -> None:
             if margin == "off":
                 machine, changes = original, []
             else:
-                machine, changes = tighten_clearances(env, original, learned.provenance["seed"], float(margin))
+                machine, _, changes = tighten_clearances(env, original, learned.provenance["seed"], float(margin))
             moved = ", ".join(f"{c.feature} {c.learned:.3f}→{c.tightened:.3f}" for c in changes) or "EM's"
             train = evaluate(env, machine, "train", rollouts, seed=1).success
             test = evaluate(env, machine, "test", rollouts, seed=1).success

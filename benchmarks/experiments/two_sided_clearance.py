@@ -16,7 +16,7 @@ for path in sys.argv[1:]:
     orig = untightened(m)
     run = _Run(env, AdaptiveConfig.for_env(env).resolved(env), seed)
     # closest safe at margin 0 gives c_safe for each guard (sequentially, as in the library)
-    _, ch0 = run.tighten(orig, 0.0)
+    _, _, ch0 = run.tighten(orig, 0.0)
     mach = orig
     for c in ch0:
         g = mach.guard(c.source, c.target)

@@ -202,3 +202,10 @@ def test_the_acrobot_keeps_the_best_of_four_runs_of_velocity_guards():
     assert cfg.best_of == 4
     assert _config("acrobot", "--out", "unused", "--best-of", "1", "--guard-features", "all").best_of == 1
     assert _config("pendulum", "--out", "unused").best_of == 1
+
+
+def test_the_clearance_rewrite_is_on_by_default_and_its_flag_turns_it_off():
+    default = _config("car", "--out", "unused")
+    assert default.clearance_rewrite and default.clearance_margin == 0.1
+    off = _config("car", "--out", "unused", "--no-clearance-rewrite")
+    assert not off.clearance_rewrite and off.clearance_margin == 0.1

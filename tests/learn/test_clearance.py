@@ -108,10 +108,105 @@ def test_fit_tightens_after_the_loop_and_records_what_it_moved():
     assert plain.tightened == () and plain.seconds["tightening"] == 0.0
     # A margin of 0 moves every clearance guard that sits above its closest safe value.
     tight = AdaptiveTeaching(replace(small, clearance_margin=0.0)).fit(env, seed=0)
-    expected, changes = tighten_clearances(env, plain.machine, seed=0, margin=0.0, config=small)
+    expected, rewritten, changes = tighten_clearances(env, plain.machine, seed=0, margin=0.0, config=small)
+    assert rewritten == [] and tight.rewritten == ()  # one clearance: nothing to rewrite to
     assert tight.machine == expected
     assert tight.tightened == tuple(changes) and len(changes) == 1  # m0 → m1 on the battery
     assert tight.seconds["tightening"] > 0.0
     for change in tight.tightened:
         assert tight.machine.guard(change.source, change.target).threshold == pytest.approx(change.tightened)
         assert plain.machine.guard(change.source, change.target).threshold == pytest.approx(change.learned)
+
+
+# --- Rewriting receding guards (rewrite_receding_guards) ---------------------------------
+
+def _receding_car_machine(env) -> StateMachine:
+    """``nsrl train car --seed 15``'s machine as learned at caeb0c6: its reverse stroke m1 ends on
+    ``d1 ≥ 1.39``, the room gained from the front car, and not on the back car's gap ``d2``."""
+    f = env.feature_index
+    return StateMachine(
+        modes=(Mode("m0", (4.443, 4.915)), Mode("m1", (-2.970, -4.385)), Mode("m2", (4.698, -4.526))),
+        transitions=(
+            Transition(START, "m0", Threshold(f("x"), "<=", 1.136)),
+            Transition("m0", "m1", Threshold(f("d1"), "<=", 0.329)),
+            Transition("m0", "m2", Threshold(f("x"), "<=", -1.032)),
+            Transition("m1", "m0", Threshold(f("d1"), ">=", 1.393)),
+        ),
+        feature_names=env.feature_names, action_names=env.action_names, env=env.name)
+
+
+@pytest.fixture(scope="module")
+def rewritten():
+    from nsrl.envs import make
+    from nsrl.learn.clearance import rewrite_receding_guards
+
+    env = make("car")
+    params, inits = sample_episodes(env, jax.random.PRNGKey(3), "train", 60)
+    learned = _receding_car_machine(env)
+    machine, changes = rewrite_receding_guards(env, learned, params, inits, env.caps, margin=0.1)
+    return env, params, inits, learned, machine, changes
+
+
+def test_the_receding_reverse_guard_becomes_one_on_the_gap_it_approaches(rewritten):
+    env, params, inits, learned, machine, changes = rewritten
+    assert len(changes) == 1
+    change = changes[0]
+    assert (change.source, change.target, change.feature, change.new_feature) == ("m1", "m0", "d1", "d2")
+    assert change.learned == pytest.approx(1.393)
+    assert change.threshold == pytest.approx(change.closest_safe + 0.1)
+    assert machine.guard("m1", "m0") == Threshold(env.feature_index("d2"), "<=", change.threshold)
+    for old, new in zip(learned.transitions, machine.transitions):
+        if (old.source, old.target) != ("m1", "m0"):
+            assert old == new
+
+
+def test_the_rewritten_guard_sits_at_a_real_safety_boundary(rewritten):
+    env, params, inits, learned, machine, changes = rewritten
+    required = _success(env, learned, params, inits)
+    assert required == 1.0
+    closest = changes[0].closest_safe
+    assert 0.0 < closest < 0.5  # the back car's gap: the car backs up until close to it
+
+    def at(value: float) -> StateMachine:
+        return machine.replace_guard("m1", "m0", Threshold(env.feature_index("d2"), "<=", value))
+
+    assert _success(env, at(closest), params, inits) >= required
+    assert _success(env, at(closest - 0.03), params, inits) < required
+    assert _success(env, machine, params, inits) >= required
+
+
+def test_the_rewritten_car_backs_up_often_enough_for_the_test_spots(rewritten):
+    env, _, _, learned, machine, _ = rewritten
+    assert evaluate(env, learned, "test", 200, seed=1).success < 0.5
+    assert evaluate(env, machine, "test", 200, seed=1).success >= 0.97
+
+
+def test_without_receding_guards_or_a_second_clearance_nothing_is_rewritten(rewritten):
+    from nsrl.learn.clearance import rewrite_receding_guards
+
+    env, params, inits, _, machine, _ = rewritten
+    assert rewrite_receding_guards(env, machine, params, inits, env.caps, margin=0.1) == (machine, [])
+    rover = BatteryRover()
+    rover_params, rover_inits = sample_episodes(rover, jax.random.PRNGKey(0), "train", 5)
+    cautious = _cautious_machine(rover)  # its charge → drive guard is e ≥ 0.95, on the only clearance
+    assert rewrite_receding_guards(rover, cautious, rover_params, rover_inits, rover.caps, 0.1) == (cautious, [])
+    with pytest.raises(ValueError, match="non-negative"):
+        rewrite_receding_guards(env, machine, params, inits, env.caps, margin=-0.1)
+
+
+def test_the_learner_rewrites_before_tightening_and_only_when_asked():
+    from dataclasses import replace
+
+    from nsrl.envs import make
+    from nsrl.learn.adaptive import AdaptiveConfig, tighten_clearances
+
+    env = make("car")
+    learned = _receding_car_machine(env)
+    config = AdaptiveConfig.for_env(env)
+    machine, rewritten, tightened = tighten_clearances(env, learned, seed=15, margin=0.1, config=config)
+    assert [(g.source, g.target) for g in rewritten] == [("m1", "m0")]
+    assert ("m1", "m0") not in {(g.source, g.target) for g in tightened}  # set once, not moved again
+    assert machine.guard("m1", "m0").threshold == pytest.approx(rewritten[0].threshold)
+    off = replace(config, clearance_rewrite=False)
+    kept, none, _ = tighten_clearances(env, learned, seed=15, margin=0.1, config=off)
+    assert none == [] and kept.guard("m1", "m0") == learned.guard("m1", "m0")

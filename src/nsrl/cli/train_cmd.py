@@ -97,6 +97,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--clearance-margin", type=_margin, default=None, metavar="M",
                    help="after learning, guards on obstacle clearances (the car's d1, d2) move to the closest "
                         "approach training shows safe plus M (default 0.1); 'off' keeps EM's thresholds")
+    p.add_argument("--no-clearance-rewrite", action="store_true",
+                   help="keep guards that end a stroke on the gap behind it (the car's d1 ≥ c while reversing); "
+                        "by default each becomes a guard on the gap ahead (d2 ≤ c') at the closest approach "
+                        "training shows safe plus the margin, where that keeps the training success")
     p.add_argument("--refine-generations", type=int, default=None, metavar="G",
                    help="after learning, CEM generations that search the student's mode actions and thresholds "
                         "on its own closed-loop task loss over training episodes; kept only if, on 1000 other "
@@ -211,6 +215,8 @@ def config_from_args(args: argparse.Namespace, env: Env) -> AdaptiveConfig:
         cfg = replace(cfg, adapt=False)
     if args.clearance_margin is not None:
         cfg = replace(cfg, clearance_margin=None if args.clearance_margin == "off" else args.clearance_margin)
+    if args.no_clearance_rewrite:
+        cfg = replace(cfg, clearance_rewrite=False)
     if args.refine_generations is not None:
         if args.refine_generations < 0:
             raise UserInputError(f"--refine-generations must be 0 or more, got {args.refine_generations}")
@@ -288,6 +294,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"loop split on {s.feature} at {s.threshold:.4g} {'kept' if s.accepted else 'not kept'}: "
                   f"acceptance-episode loss {s.loss_before:.4f} -> {s.loss_after:.4f}, success "
                   f"{s.success_before:.3f} -> {s.success_after:.3f}")
+    for guard in result.rewritten:
+        print(f"clearance rewrite {guard.describe()}")
     for guard in result.tightened:
         print(f"clearance tightened {guard.describe()}")
     for r in result.runs:

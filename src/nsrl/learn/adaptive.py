@@ -28,7 +28,8 @@ lowers its closed-loop task loss (``refine.guard_search_rounds``,
 feature read where the first pass ends (``refine.loop_split_rounds``,
 :mod:`nsrl.learn.loop_split`), and guards on obstacle clearances are moved to the
 closest approach the validation episodes show to be safe plus a margin
-(``clearance_margin``, :mod:`nsrl.learn.clearance`). With ``best_of`` above 1 this whole
+(``clearance_margin``, :mod:`nsrl.learn.clearance`), a stroke that ends on the gap behind it
+first rewritten to end on the gap ahead (``clearance_rewrite``). With ``best_of`` above 1 this whole
 pipeline runs that many times with different seeds, and the machine with the lowest
 refinement loss on fresh training episodes is kept. A checkpoint is written after every
 iteration (one file per attempt and run); :meth:`AdaptiveTeaching.fit` with ``resume=True``
@@ -53,7 +54,7 @@ import numpy as np
 from nsrl.envs.base import Env, EvalCaps
 from nsrl.errors import UserInputError
 from nsrl.evaluation import sample_episodes
-from nsrl.learn.clearance import TightenedGuard, tighten_clearance_guards
+from nsrl.learn.clearance import RewrittenGuard, TightenedGuard, rewrite_receding_guards, tighten_clearance_guards
 from nsrl.learn.em import ModeGaussians
 from nsrl.learn.guard_search import GuardSearchResult, search_and_accept
 from nsrl.learn.loop_split import LoopSplitResult, split_and_tune
@@ -140,6 +141,11 @@ class AdaptiveConfig:
     #: safe value read from the validation episodes (:mod:`nsrl.learn.clearance`); ``None``:
     #: keep EM's thresholds. A post-processing step, so a checkpoint resumes under any value.
     clearance_margin: float | None = 0.1
+    #: before tightening (and only with a margin), each guard ``f ≥ c`` on a clearance, a
+    #: stroke that ends on the room it has gained behind it, becomes ``g ≤ c'`` on another
+    #: clearance at the closest safe approach plus the margin, where that keeps the validation
+    #: success (:func:`nsrl.learn.clearance.rewrite_receding_guards`). Post-processing too.
+    clearance_rewrite: bool = True
     teacher: TeacherConfig = field(default_factory=TeacherConfig)
     student: StudentConfig = field(default_factory=StudentConfig)
     #: after the loop (before clearance tightening), the kept student's mode actions and
@@ -304,6 +310,8 @@ class FitResult:
     seconds_before_resume: float = 0.0
     #: the guards that clearance tightening moved, with EM's thresholds
     tightened: tuple[TightenedGuard, ...] = ()
+    #: the guards ``f ≥ c`` on a clearance that were rewritten to ``g ≤ c'`` before tightening
+    rewritten: tuple[RewrittenGuard, ...] = ()
     seconds_tightening: float = 0.0
     #: what student refinement did (``None``: it was off)
     refinement: RefineResult | None = None
@@ -329,6 +337,7 @@ class FitResult:
             f.name: getattr(self.refinement, f.name) for f in fields(self.refinement) if f.name != "machine"}
         return {"iterations": len(self.history), "best_iteration": self.best_iteration,
                 "guard_atoms": self.guard_atoms, "earlier_attempts": [a.summary() for a in self.attempts],
+                "rewritten_guards": [asdict(g) for g in self.rewritten],
                 "tightened_guards": [asdict(g) for g in self.tightened], "refinement": refinement,
                 "guard_search": None if self.guard_search is None else self.guard_search.to_dict(),
                 "loop_split": None if self.loop_split is None else self.loop_split.to_dict(),
@@ -445,14 +454,16 @@ class AdaptiveTeaching:
         if cfg.clearance_margin is None:
             return result, run
         t0 = time.perf_counter()
-        machine, tightened = run.tighten(result.machine, cfg.clearance_margin)
-        return replace(result, machine=machine, tightened=tuple(tightened),
+        machine, rewritten, tightened = run.tighten(result.machine, cfg.clearance_margin)
+        return replace(result, machine=machine, rewritten=tuple(rewritten), tightened=tuple(tightened),
                        seconds_tightening=time.perf_counter() - t0), run
 
 
 def tighten_clearances(env: Env, machine: StateMachine, seed: int, margin: float,
-                       config: AdaptiveConfig | None = None) -> tuple[StateMachine, list[TightenedGuard]]:
-    """Clearance tightening exactly as :meth:`AdaptiveTeaching.fit` applies it after a run
+                       config: AdaptiveConfig | None = None
+                       ) -> tuple[StateMachine, list[RewrittenGuard], list[TightenedGuard]]:
+    """Clearance tightening, with the rewrite of receding guards before it where ``config``
+    has ``clearance_rewrite``, exactly as :meth:`AdaptiveTeaching.fit` applies it after a run
     with ``seed`` and ``config`` (the same validation episodes and caps), with ``margin``;
     for studying the margin on a learned machine without learning it again."""
     cfg = (config or AdaptiveConfig.for_env(env)).resolved(env)
@@ -648,9 +659,17 @@ class _Run:
                                    self.cfg.objective_weight, search, accept, self.refinement_caps(), features)
         return shaped, refined, split
 
-    def tighten(self, machine: StateMachine, margin: float) -> tuple[StateMachine, list[TightenedGuard]]:
-        """Clearance tightening on this run's validation episodes (the learning split)."""
-        return tighten_clearance_guards(self.env, machine, self.val_params, self.val_inits, self.trial_caps(), margin)
+    def tighten(self, machine: StateMachine, margin: float
+                ) -> tuple[StateMachine, list[RewrittenGuard], list[TightenedGuard]]:
+        """Clearance tightening on this run's validation episodes (the learning split), after
+        the rewrite of receding guards where ``clearance_rewrite`` is on."""
+        episodes = (self.val_params, self.val_inits, self.trial_caps())
+        rewritten: list[RewrittenGuard] = []
+        if self.cfg.clearance_rewrite:
+            machine, rewritten = rewrite_receding_guards(self.env, machine, *episodes, margin)
+        machine, tightened = tighten_clearance_guards(self.env, machine, *episodes, margin,
+                                                      skip={(g.source, g.target) for g in rewritten})
+        return machine, rewritten, tightened
 
     def validation_caps(self) -> EvalCaps:
         """Caps of every validation episode: the test caps, with at most
@@ -743,7 +762,8 @@ class _Run:
         # A resumed run may raise the iteration limit; every other setting must match.
         # Refinement and clearance tightening run after the loop, so they may change too.
         # So may the number of learning runs: each run has its own checkpoint.
-        after_loop = {"max_iterations": None, "clearance_margin": None, "refine": None, "best_of": None}
+        after_loop = {"max_iterations": None, "clearance_margin": None, "clearance_rewrite": None, "refine": None,
+                      "best_of": None}
         saved = dict(state.get("config") or {}, **after_loop)
         saved.setdefault("fallback_guard_atoms", None)  # written before fallbacks existed
         saved.setdefault("objective_weight", 1.0)  # written before the weight existed: the full objective

@@ -12,21 +12,38 @@ safe, plus a fixed margin:
     c ← min(c, c_safe + margin),   c_safe = the smallest c' ∈ [0, c] whose machine still has
                                   the learned machine's validation success (bisection).
 
+Before that, :func:`rewrite_receding_guards` applies the same bias to strokes that end on the
+wrong gap. A guard ``f ≥ c`` on a clearance ends a mode once the obstacle it drives away from
+is ``c`` behind it: the stroke ends on the room it has gained, not on how close it has come
+to the obstacle ahead. In the training split's wide spaces the two agree; in tighter spaces
+they do not (on the car, seeds 14 and 15 learned reverse strokes that end on ``d1 ≥ 1.59`` and
+``d1 ≥ 1.39``; in the test's spots they back up twice and then pull out into the front car).
+So each such guard is replaced by ``g ≤ c'`` on another clearance ``g``, the stroke ending
+``c'`` from what it approaches, with ``c'`` the closest approach the validation episodes show
+safe plus the margin, where that keeps the learned machine's validation success:
+
+    c'_safe = the smallest c' whose machine keeps the validation success (a scan of
+              [0, the largest g seen in the mode] for the first passing value, then bisection)
+    f ≥ c  ←  g ≤ c'_safe + margin   (or c'_safe where the margin loses success)
+
 This reads only training episodes. It is an inductive bias, "use the space, keep a margin",
 not part of the thesis' algorithm; environments opt in through ``Env.clearance_features``
-and :class:`nsrl.learn.adaptive.AdaptiveConfig` sets the margin (``None`` turns it off).
+and :class:`nsrl.learn.adaptive.AdaptiveConfig` sets the margin (``None`` turns both off;
+``clearance_rewrite=False`` turns off the rewrite alone).
 """
 
 from __future__ import annotations
 
+from collections.abc import Collection
 from dataclasses import dataclass, replace
 
+import jax
 import numpy as np
 
 from nsrl.envs.base import Array, Env, EvalCaps, Params
 from nsrl.programs.executor import compile_machine
 from nsrl.programs.statemachine import START, StateMachine, Threshold, Transition
-from nsrl.rollout import evaluate_batch
+from nsrl.rollout import evaluate_batch, record_rollout
 
 
 @dataclass(frozen=True)
@@ -45,33 +62,122 @@ class TightenedGuard:
                 f"(closest safe {self.closest_safe:.3f})")
 
 
+@dataclass(frozen=True)
+class RewrittenGuard:
+    """One guard replaced by :func:`rewrite_receding_guards`."""
+
+    source: str
+    target: str
+    feature: str  #: the clearance the learned guard ``feature ≥ learned`` reads
+    learned: float
+    new_feature: str  #: the clearance the new guard ``new_feature ≤ threshold`` reads
+    closest_safe: float  #: the smallest threshold with the learned validation success
+    threshold: float  #: the new guard's threshold in the returned machine
+
+    def describe(self) -> str:
+        return (f"{self.source} → {self.target}: {self.feature} ≥ {self.learned:.3f} → {self.new_feature} ≤ "
+                f"{self.threshold:.3f} (closest safe {self.closest_safe:.3f})")
+
+
+def _success_on(env: Env, params: Params, inits: Array, caps: EvalCaps):
+    def success(candidate: StateMachine) -> float:
+        outcome = evaluate_batch(env, compile_machine(candidate), params, inits, caps)
+        return float(np.asarray(outcome.success).mean())
+    return success
+
+
+def _values_in_mode(env: Env, machine: StateMachine, mode: str, params: Params, inits: Array, caps: EvalCaps,
+                    record_steps: int) -> np.ndarray:
+    """Every feature vector the validation episodes show while ``mode`` is active, (n, F)."""
+    arrays = compile_machine(machine)
+    runs = jax.vmap(lambda p, x: record_rollout(env, arrays, p, x, caps, record_steps))(params, inits)
+    features = jax.vmap(jax.vmap(env.features, in_axes=(0, None)))(runs.states[:, :-1], params)
+    steps = np.arange(runs.modes.shape[1])[None, :]
+    active = (np.asarray(runs.modes) == machine.mode_index(mode)) & (steps < np.asarray(runs.length)[:, None])
+    return np.asarray(features)[active]
+
+
+def rewrite_receding_guards(env: Env, machine: StateMachine, params: Params, inits: Array, caps: EvalCaps,
+                            margin: float, scan_points: int = 16, bisection_steps: int = 10,
+                            record_steps: int = 2000) -> tuple[StateMachine, list[RewrittenGuard]]:
+    """Replace every mode-to-mode guard ``f ≥ c`` on one of ``env.clearance_features`` by
+    ``g ≤ c'`` on another clearance ``g`` (the first, in feature order, that works), one guard
+    after another in the machine's order.
+
+    ``c'`` is the closest safe approach plus ``margin`` (or the closest safe approach alone
+    where the margin loses success): the smallest threshold whose success rate over the
+    episodes ``(params, inits)`` is at least the learned machine's, found by scanning
+    ``scan_points`` values up to the largest ``g`` seen in the guard's source mode (the first
+    ``record_steps`` steps of each episode) and bisecting below the first that passes. A guard
+    with no passing value stays. Start guards and compound guards are left alone. Returns the
+    machine and the guards replaced.
+    """
+    if margin < 0:
+        raise ValueError(f"clearance margin must be non-negative, got {margin}")
+    clearance = sorted(env.feature_index(name) for name in env.clearance_features)
+    if len(clearance) < 2:
+        return machine, []
+    success = _success_on(env, params, inits, caps)
+    required = success(machine)
+    changes: list[RewrittenGuard] = []
+    for transition in machine.transitions:
+        guard = transition.guard
+        if (transition.source == START or not isinstance(guard, Threshold) or guard.op != ">="
+                or guard.feature not in clearance):
+            continue
+        seen = _values_in_mode(env, machine, transition.source, params, inits, caps, record_steps)
+        for other in (f for f in clearance if f != guard.feature):
+            largest = float(seen[:, other].max()) if len(seen) else 0.0
+            if not largest > 0:
+                continue
+
+            def ending_at(value: float, edge: Transition = transition, feature: int = other) -> StateMachine:
+                return machine.replace_guard(edge.source, edge.target, Threshold(feature, "<=", value))
+
+            scan = [largest * (k + 1) / scan_points for k in range(scan_points)]
+            first = next((k for k, value in enumerate(scan) if success(ending_at(value)) >= required), None)
+            if first is None:
+                continue
+            low, high = (0.0 if first == 0 else scan[first - 1]), scan[first]  # success(high) ≥ required
+            for _ in range(bisection_steps):
+                middle = 0.5 * (low + high)
+                if success(ending_at(middle)) >= required:
+                    high = middle
+                else:
+                    low = middle
+            threshold = high + margin if success(ending_at(high + margin)) >= required else high
+            changes.append(RewrittenGuard(transition.source, transition.target, env.feature_names[guard.feature],
+                                          float(guard.threshold), env.feature_names[other], high, threshold))
+            machine = ending_at(threshold)
+            break
+    return machine, changes
+
+
 def tighten_clearance_guards(env: Env, machine: StateMachine, params: Params, inits: Array, caps: EvalCaps,
-                             margin: float, bisection_steps: int = 10
+                             margin: float, bisection_steps: int = 10, skip: Collection[tuple[str, str]] = ()
                              ) -> tuple[StateMachine, list[TightenedGuard]]:
     """Move every mode-to-mode guard ``f ≤ c`` on one of ``env.clearance_features`` to
     ``min(c, c_safe + margin)``, one guard after another in the machine's order.
 
     ``c_safe`` is found by bisection on ``[0, c]`` over the episodes ``(params, inits)``: the
     smallest threshold whose success rate is at least the learned machine's. Start guards
-    (which only pick the first mode) and compound guards are left alone. Returns the machine
-    and the guards whose threshold changed.
+    (which only pick the first mode), compound guards and the edges ``(source, target)`` in
+    ``skip`` (those :func:`rewrite_receding_guards` has just set) are left alone. Returns the
+    machine and the guards whose threshold changed.
     """
     if margin < 0:
         raise ValueError(f"clearance margin must be non-negative, got {margin}")
     clearance = {env.feature_index(name) for name in env.clearance_features}
     if not clearance:
         return machine, []
-
-    def success(candidate: StateMachine) -> float:
-        outcome = evaluate_batch(env, compile_machine(candidate), params, inits, caps)
-        return float(np.asarray(outcome.success).mean())
-
+    success = _success_on(env, params, inits, caps)
     required = success(machine)
     changes: list[TightenedGuard] = []
     for transition in machine.transitions:
         guard = transition.guard
         if (transition.source == START or not isinstance(guard, Threshold) or guard.op != "<="
-                or guard.feature not in clearance or guard.threshold <= 0):
+                or guard.feature not in clearance or guard.threshold <= 0
+                or (transition.source, transition.target) in skip):
             continue
 
         def with_threshold(value: float, edge: Transition = transition) -> StateMachine:
