@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import jax
 import numpy as np
 import pytest
@@ -84,6 +86,25 @@ def test_tightening_lets_the_rover_reach_the_longer_test_distances(tightened):
     env, _, _, learned, machine, _ = tightened
     assert evaluate(env, learned, "test", 100, seed=1).success < 0.5
     assert evaluate(env, machine, "test", 100, seed=1).success >= 0.95
+
+
+def test_a_guard_fitted_closer_than_the_margin_is_raised_to_keep_it():
+    env = BatteryRover()
+    params, inits = sample_episodes(env, jax.random.PRNGKey(3), "train", 30)
+    e = env.feature_index("e")
+    late = _cautious_machine(env).replace_guard("drive", "charge", Threshold(e, "<=", 0.06))
+    assert _success(env, late, params, inits) == 1.0  # recharging at 6 % is still safe in training
+    machine, changes = tighten_clearance_guards(env, late, params, inits, env.caps, margin=0.1)
+    assert [(c.source, c.target) for c in changes] == [("drive", "charge")]
+    change = changes[0]
+    assert 0.0 < change.closest_safe <= 0.06 and change.tightened == pytest.approx(change.closest_safe + 0.1)
+    assert change.tightened > 0.1
+    assert machine.guard("drive", "charge").threshold == pytest.approx(change.tightened)
+    assert _success(env, machine, params, inits) == 1.0
+    # Where raising would lose validation success, the guard stays: with six mode entries
+    # allowed, recharging at about half the battery cannot finish the training distances.
+    six = replace(env.caps, max_switches=6)
+    assert tighten_clearance_guards(env, late, params, inits, six, margin=0.5) == (late, [])
 
 
 def test_no_clearance_features_no_change_and_a_negative_margin_is_refused():

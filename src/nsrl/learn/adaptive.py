@@ -137,8 +137,9 @@ class AdaptiveConfig:
     #: training split itself.
     learn_params: tuple[tuple[str, float | tuple[float, float]], ...] = ()
     #: after the loop, each guard ``f ≤ c`` on one of the environment's clearance features
-    #: (``Env.clearance_features``) becomes ``min(c, closest safe c + margin)``, the closest
-    #: safe value read from the validation episodes (:mod:`nsrl.learn.clearance`); ``None``:
+    #: (``Env.clearance_features``) becomes ``closest safe c + margin`` (raised only where that
+    #: keeps the validation success), the closest safe value read from the validation
+    #: episodes (:mod:`nsrl.learn.clearance`); ``None``:
     #: keep EM's thresholds. A post-processing step, so a checkpoint resumes under any value.
     clearance_margin: float | None = 0.1
     #: before tightening (and only with a margin), each guard ``f ≥ c`` on a clearance, a

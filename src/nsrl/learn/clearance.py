@@ -9,8 +9,14 @@ the spot's free length) and the machine chatters in place. So after learning, ea
 is moved to the closest approach that the validation episodes (training split) show to be
 safe, plus a fixed margin:
 
-    c ← min(c, c_safe + margin),   c_safe = the smallest c' ∈ [0, c] whose machine still has
-                                  the learned machine's validation success (bisection).
+    c ← c_safe + margin,   c_safe = the smallest c' ∈ [0, c] whose machine still has the
+                           learned machine's validation success (bisection).
+
+The move lowers most guards. It raises a guard that EM fitted closer than ``c_safe + margin``
+(since session 27; until then only lowering), where the raised machine keeps the validation
+success: such a guard leaves no margin, and in tight spaces, which need more strokes, the
+car grazes the parked cars (seed 11: summed penetrations of 0.050–0.068, against the 0.05
+that success allows).
 
 Before that, :func:`rewrite_receding_guards` applies the same bias to strokes that end on the
 wrong gap. A guard ``f ≥ c`` on a clearance ends a mode once the obstacle it drives away from
@@ -46,9 +52,13 @@ from nsrl.programs.statemachine import START, StateMachine, Threshold, Transitio
 from nsrl.rollout import evaluate_batch, record_rollout
 
 
+#: a guard is raised to ``c_safe + margin`` only if that moves it by more than this
+RAISE_TOLERANCE = 1e-3
+
+
 @dataclass(frozen=True)
 class TightenedGuard:
-    """One guard moved by :func:`tighten_clearance_guards`."""
+    """One guard moved by :func:`tighten_clearance_guards` (down, or up to keep the margin)."""
 
     source: str
     target: str
@@ -157,7 +167,8 @@ def tighten_clearance_guards(env: Env, machine: StateMachine, params: Params, in
                              margin: float, bisection_steps: int = 10, skip: Collection[tuple[str, str]] = ()
                              ) -> tuple[StateMachine, list[TightenedGuard]]:
     """Move every mode-to-mode guard ``f ≤ c`` on one of ``env.clearance_features`` to
-    ``min(c, c_safe + margin)``, one guard after another in the machine's order.
+    ``c_safe + margin``, one guard after another in the machine's order: down always, up
+    (by more than ``RAISE_TOLERANCE``) only where the raised machine keeps the success rate.
 
     ``c_safe`` is found by bisection on ``[0, c]`` over the episodes ``(params, inits)``: the
     smallest threshold whose success rate is at least the learned machine's. Start guards
@@ -193,8 +204,9 @@ def tighten_clearance_guards(env: Env, machine: StateMachine, params: Params, in
                     high = middle
                 else:
                     low = middle
-        tightened = min(float(guard.threshold), high + margin)
-        if tightened < guard.threshold:
+        tightened = high + margin
+        if tightened < guard.threshold or (tightened > guard.threshold + RAISE_TOLERANCE
+                                           and success(with_threshold(tightened)) >= required):
             machine = with_threshold(tightened)
             changes.append(TightenedGuard(transition.source, transition.target, env.feature_names[guard.feature],
                                           float(guard.threshold), high, tightened))
