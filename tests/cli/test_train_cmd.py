@@ -209,3 +209,10 @@ def test_the_clearance_rewrite_is_on_by_default_and_its_flag_turns_it_off():
     assert default.clearance_rewrite and default.clearance_margin == 0.1
     off = _config("car", "--out", "unused", "--no-clearance-rewrite")
     assert not off.clearance_rewrite and off.clearance_margin == 0.1
+
+
+def test_the_single_start_flag_overrides_the_benchmark_default():
+    assert _config("car", "--out", "unused").single_start
+    assert not _config("car", "--out", "unused", "--single-start", "off").single_start
+    assert not _config("pendulum", "--out", "unused").single_start
+    assert _config("pendulum", "--out", "unused", "--single-start", "on").single_start

@@ -97,6 +97,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--clearance-margin", type=_margin, default=None, metavar="M",
                    help="after learning, guards on obstacle clearances (the car's d1, d2) move to the closest "
                         "approach training shows safe plus M (default 0.1); 'off' keeps EM's thresholds")
+    p.add_argument("--single-start", choices=("on", "off"), default=None,
+                   help="after learning, keep only the start edge to the mode most training episodes begin "
+                        "in, where that keeps the training success (default: the benchmark's, on for the car, "
+                        "off elsewhere)")
     p.add_argument("--no-clearance-rewrite", action="store_true",
                    help="keep guards that end a stroke on the gap behind it (the car's d1 ≥ c while reversing); "
                         "by default each becomes a guard on the gap ahead (d2 ≤ c') at the closest approach "
@@ -217,6 +221,8 @@ def config_from_args(args: argparse.Namespace, env: Env) -> AdaptiveConfig:
         cfg = replace(cfg, clearance_margin=None if args.clearance_margin == "off" else args.clearance_margin)
     if args.no_clearance_rewrite:
         cfg = replace(cfg, clearance_rewrite=False)
+    if args.single_start is not None:
+        cfg = replace(cfg, single_start=args.single_start == "on")
     if args.refine_generations is not None:
         if args.refine_generations < 0:
             raise UserInputError(f"--refine-generations must be 0 or more, got {args.refine_generations}")
@@ -294,6 +300,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"loop split on {s.feature} at {s.threshold:.4g} {'kept' if s.accepted else 'not kept'}: "
                   f"acceptance-episode loss {s.loss_before:.4f} -> {s.loss_after:.4f}, success "
                   f"{s.success_before:.3f} -> {s.success_after:.3f}")
+    if result.start_choice is not None:
+        print(f"single start: {result.start_choice.describe()}")
     for guard in result.rewritten:
         print(f"clearance rewrite {guard.describe()}")
     for guard in result.tightened:

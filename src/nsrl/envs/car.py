@@ -84,12 +84,14 @@ class Car(Env):
     infinite = False
     splits = {"train": {"d": (12.0, 13.5)}, "test": {"d": (11.0, 12.0)}}
     caps = EvalCaps(max_switches=500, steps_per_mode=400, max_steps=500 * 400)
+    # One start mode (nsrl.learn.start_mode): seeds 7 and 18 began some episodes in a mode
+    # few training spots used and failed there at test (BENCHMARKS.md, issue 4, session 27).
     # Student refinement is off: its time term makes every mode faster, and the faster
     # manoeuvres use room that the tighter test spots do not have. With it, seed 0 went from
     # 0.997 to 1.000 at test but seed 1 from 1.000 to 0.969 (BENCHMARKS.md, issue 4, session 12).
     learn_defaults = LearnDefaults(
         num_modes=3, num_segments=8, steps_per_segment=40, guard_depth=1, time_weight=0.01,
-        budget=(("refine.generations", 0),),
+        budget=(("refine.generations", 0), ("single_start", True)),
     )
 
     def init(self, key: Array, params: Params) -> Array:

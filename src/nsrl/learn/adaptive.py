@@ -29,7 +29,9 @@ feature read where the first pass ends (``refine.loop_split_rounds``,
 :mod:`nsrl.learn.loop_split`), and guards on obstacle clearances are moved to the
 closest approach the validation episodes show to be safe plus a margin
 (``clearance_margin``, :mod:`nsrl.learn.clearance`), a stroke that ends on the gap behind it
-first rewritten to end on the gap ahead (``clearance_rewrite``). With ``best_of`` above 1 this whole
+first rewritten to end on the gap ahead (``clearance_rewrite``); before those, where
+``single_start`` is on, the start keeps only its edge to the most common first mode
+(:mod:`nsrl.learn.start_mode`). With ``best_of`` above 1 this whole
 pipeline runs that many times with different seeds, and the machine with the lowest
 refinement loss on fresh training episodes is kept. A checkpoint is written after every
 iteration (one file per attempt and run); :meth:`AdaptiveTeaching.fit` with ``resume=True``
@@ -62,6 +64,7 @@ from nsrl.learn.loopfree import Plan, plan_actions, plan_from_segments, replay_p
 from nsrl.learn.references import sample_references
 from nsrl.learn.refine import RefineConfig, RefineResult, mean_refinement_loss, refine_machine
 from nsrl.learn.segments import SegmentData, collect_segments
+from nsrl.learn.start_mode import StartChoice, keep_majority_start
 from nsrl.learn.student import Student, StudentConfig, candidate_inits, fit_student, prune_unreachable
 from nsrl.learn.teacher import TeacherConfig, empty_references, optimize_teachers, random_plans
 from nsrl.programs.executor import compile_machine
@@ -147,6 +150,11 @@ class AdaptiveConfig:
     #: clearance at the closest safe approach plus the margin, where that keeps the validation
     #: success (:func:`nsrl.learn.clearance.rewrite_receding_guards`). Post-processing too.
     clearance_rewrite: bool = True
+    #: after refinement, before the clearance steps: where the start has edges to more than
+    #: one mode, keep only the edge to the mode most validation episodes begin in, if that
+    #: keeps their success (:mod:`nsrl.learn.start_mode`). Off here; the car's budget turns it
+    #: on. A post-processing step, so a checkpoint resumes under any value.
+    single_start: bool = False
     teacher: TeacherConfig = field(default_factory=TeacherConfig)
     student: StudentConfig = field(default_factory=StudentConfig)
     #: after the loop (before clearance tightening), the kept student's mode actions and
@@ -313,6 +321,8 @@ class FitResult:
     tightened: tuple[TightenedGuard, ...] = ()
     #: the guards ``f ≥ c`` on a clearance that were rewritten to ``g ≤ c'`` before tightening
     rewritten: tuple[RewrittenGuard, ...] = ()
+    #: the start edges dropped by ``single_start`` (``None``: none dropped, or off)
+    start_choice: StartChoice | None = None
     seconds_tightening: float = 0.0
     #: what student refinement did (``None``: it was off)
     refinement: RefineResult | None = None
@@ -338,6 +348,7 @@ class FitResult:
             f.name: getattr(self.refinement, f.name) for f in fields(self.refinement) if f.name != "machine"}
         return {"iterations": len(self.history), "best_iteration": self.best_iteration,
                 "guard_atoms": self.guard_atoms, "earlier_attempts": [a.summary() for a in self.attempts],
+                "single_start": None if self.start_choice is None else asdict(self.start_choice),
                 "rewritten_guards": [asdict(g) for g in self.rewritten],
                 "tightened_guards": [asdict(g) for g in self.tightened], "refinement": refinement,
                 "guard_search": None if self.guard_search is None else self.guard_search.to_dict(),
@@ -452,6 +463,10 @@ class AdaptiveTeaching:
             machine = next(r.machine for r in (split, refined, shaped, result) if r is not None)
             result = replace(result, machine=machine, refinement=refined, guard_search=shaped, loop_split=split,
                              seconds_refinement=time.perf_counter() - t0)
+        if cfg.single_start:
+            machine, choice = keep_majority_start(run.env, result.machine, run.val_params, run.val_inits,
+                                                  run.trial_caps())
+            result = replace(result, machine=machine, start_choice=choice)
         if cfg.clearance_margin is None:
             return result, run
         t0 = time.perf_counter()
@@ -763,8 +778,8 @@ class _Run:
         # A resumed run may raise the iteration limit; every other setting must match.
         # Refinement and clearance tightening run after the loop, so they may change too.
         # So may the number of learning runs: each run has its own checkpoint.
-        after_loop = {"max_iterations": None, "clearance_margin": None, "clearance_rewrite": None, "refine": None,
-                      "best_of": None}
+        after_loop = {"max_iterations": None, "clearance_margin": None, "clearance_rewrite": None,
+                      "single_start": None, "refine": None, "best_of": None}
         saved = dict(state.get("config") or {}, **after_loop)
         saved.setdefault("fallback_guard_atoms", None)  # written before fallbacks existed
         saved.setdefault("objective_weight", 1.0)  # written before the weight existed: the full objective
