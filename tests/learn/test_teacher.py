@@ -89,6 +89,8 @@ def test_cem_teacher_improves_on_its_start_and_is_deterministic():
 
 
 def test_teacher_method_is_checked_and_taken_from_the_benchmark():
+    import dataclasses
+
     import pytest
 
     from nsrl.errors import UserInputError
@@ -102,7 +104,8 @@ def test_teacher_method_is_checked_and_taken_from_the_benchmark():
     assert swimmer.num_teachers == 4 and swimmer.teacher.restarts == 6
     assert swimmer.resolved(make("swimmer")).teacher.method == "cem"
     car = AdaptiveConfig.for_env(make("car"))
-    assert car == AdaptiveConfig() and car.resolved(make("car")).teacher.method == "adam"
+    assert car == dataclasses.replace(AdaptiveConfig(), single_start=True)  # the car's one start mode
+    assert car.resolved(make("car")).teacher.method == "adam"
     with pytest.raises(ValueError, match="unknown budget setting"):
         AdaptiveConfig.for_env(type("Odd", (), {"name": "odd", "learn_defaults": type(
             "D", (), {"budget": (("teacher.speed", 1),)})()})())
