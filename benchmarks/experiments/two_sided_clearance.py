@@ -1,4 +1,7 @@
-"""Two-sided clearance rule (c = closest safe + 0.1 for every clearance guard, raising too), against the kept one-sided rule.
+"""Two-sided clearance rule (c = closest safe + 0.1 for every clearance guard, raising too), against the one-sided rule.
+
+Session 9's experiment, on policies learned with the one-sided rule; since session 27 the
+library raises too (``nsrl.learn.clearance.tighten_clearance_guards``).
 
 Prints success and the fraction of test episodes with any safety error (grazing), 1000 rollouts each.
 Usage: python benchmarks/experiments/two_sided_clearance.py POLICY [POLICY ...]
