@@ -40,7 +40,7 @@ and :class:`nsrl.learn.adaptive.AdaptiveConfig` sets the margin (``None`` turns 
 
 from __future__ import annotations
 
-from collections.abc import Collection
+from collections.abc import Callable, Collection
 from dataclasses import dataclass, replace
 
 import jax
@@ -96,6 +96,18 @@ def _success_on(env: Env, params: Params, inits: Array, caps: EvalCaps):
     return success
 
 
+def _smallest_passing(passes: Callable[[float], bool], low: float, high: float, steps: int) -> float:
+    """Bisection for the boundary between a failing ``low`` and a passing ``high``: the
+    smallest value found to pass after ``steps`` halvings."""
+    for _ in range(steps):
+        middle = 0.5 * (low + high)
+        if passes(middle):
+            high = middle
+        else:
+            low = middle
+    return high
+
+
 def _values_in_mode(env: Env, machine: StateMachine, mode: str, params: Params, inits: Array, caps: EvalCaps,
                     record_steps: int) -> np.ndarray:
     """Every feature vector the validation episodes show while ``mode`` is active, (n, F)."""
@@ -148,13 +160,8 @@ def rewrite_receding_guards(env: Env, machine: StateMachine, params: Params, ini
             first = next((k for k, value in enumerate(scan) if success(ending_at(value)) >= required), None)
             if first is None:
                 continue
-            low, high = (0.0 if first == 0 else scan[first - 1]), scan[first]  # success(high) ≥ required
-            for _ in range(bisection_steps):
-                middle = 0.5 * (low + high)
-                if success(ending_at(middle)) >= required:
-                    high = middle
-                else:
-                    low = middle
+            low = 0.0 if first == 0 else scan[first - 1]
+            high = _smallest_passing(lambda v: success(ending_at(v)) >= required, low, scan[first], bisection_steps)
             threshold = high + margin if success(ending_at(high + margin)) >= required else high
             changes.append(RewrittenGuard(transition.source, transition.target, env.feature_names[guard.feature],
                                           float(guard.threshold), env.feature_names[other], high, threshold))
@@ -198,12 +205,7 @@ def tighten_clearance_guards(env: Env, machine: StateMachine, params: Params, in
         if success(with_threshold(low)) >= required:
             high = low
         else:
-            for _ in range(bisection_steps):
-                middle = 0.5 * (low + high)
-                if success(with_threshold(middle)) >= required:
-                    high = middle
-                else:
-                    low = middle
+            high = _smallest_passing(lambda v: success(with_threshold(v)) >= required, low, high, bisection_steps)
         tightened = high + margin
         if tightened < guard.threshold or (tightened > guard.threshold + RAISE_TOLERANCE
                                            and success(with_threshold(tightened)) >= required):
