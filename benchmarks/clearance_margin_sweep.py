@@ -28,7 +28,8 @@ def untightened(machine: StateMachine) -> StateMachine:
                                         Threshold(old.feature, old.op, guard["learned"]))
     for guard in reversed(machine.provenance.get("rewritten_guards", [])):
         feature = machine.feature_names.index(guard["feature"])
-        machine = machine.replace_guard(guard["source"], guard["target"], Threshold(feature, ">=", guard["learned"]))
+        op = guard.get("op", ">=")  # written before the stroke-end rewrite: always a receding guard
+        machine = machine.replace_guard(guard["source"], guard["target"], Threshold(feature, op, guard["learned"]))
     return machine
 
 

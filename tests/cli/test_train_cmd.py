@@ -208,7 +208,13 @@ def test_the_clearance_rewrite_is_on_by_default_and_its_flag_turns_it_off():
     default = _config("car", "--out", "unused")
     assert default.clearance_rewrite and default.clearance_margin == 0.1
     off = _config("car", "--out", "unused", "--no-clearance-rewrite")
-    assert not off.clearance_rewrite and off.clearance_margin == 0.1
+    assert not off.clearance_rewrite and off.clearance_margin == 0.1 and off.stroke_end_rewrite
+
+
+def test_the_stroke_end_rewrite_is_on_by_default_and_its_flag_turns_it_off():
+    assert _config("car", "--out", "unused").stroke_end_rewrite
+    off = _config("car", "--out", "unused", "--no-stroke-end-rewrite")
+    assert not off.stroke_end_rewrite and off.clearance_rewrite and off.clearance_margin == 0.1
 
 
 def test_the_single_start_flag_overrides_the_benchmark_default():

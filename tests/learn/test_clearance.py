@@ -38,8 +38,9 @@ def _cautious_machine(env: Rover) -> StateMachine:
         feature_names=env.feature_names, action_names=env.action_names, env=env.name)
 
 
-def _success(env, machine, params, inits) -> float:
-    return float(np.asarray(evaluate_batch(env, compile_machine(machine), params, inits, env.caps).success).mean())
+def _success(env, machine, params, inits, caps=None) -> float:
+    outcome = evaluate_batch(env, compile_machine(machine), params, inits, caps or env.caps)
+    return float(np.asarray(outcome.success).mean())
 
 
 @pytest.fixture(scope="module")
@@ -231,3 +232,104 @@ def test_the_learner_rewrites_before_tightening_and_only_when_asked():
     off = replace(config, clearance_rewrite=False)
     kept, none, _ = tighten_clearances(env, learned, seed=15, margin=0.1, config=off)
     assert none == [] and kept.guard("m1", "m0") == learned.guard("m1", "m0")
+
+
+# --- Rewriting strokes that end on the agent's own state (rewrite_stroke_ends) ------------
+
+def _car_machine(env, actions, transitions) -> StateMachine:
+    f = env.feature_index
+    return StateMachine(
+        modes=tuple(Mode(f"m{k}", a) for k, a in enumerate(actions)),
+        transitions=tuple(Transition(s, t, Threshold(f(name), op, c)) for s, t, name, op, c in transitions),
+        feature_names=env.feature_names, action_names=env.action_names, env=env.name)
+
+
+def _depth_reverse_car_machine(env) -> StateMachine:
+    """``nsrl train car --seed 64``'s machine at d4a7c04: its reverse stroke m2 ends at a learned
+    depth, ``y ≤ 5.72``, and not on the back car's gap ``d2``."""
+    return _car_machine(env, ((3.969, 4.367), (4.654, -4.333), (-3.096, -4.144)), (
+        (START, "m0", "x", "<=", 1.1398), ("m0", "m1", "x", "<=", -1.1384),
+        ("m0", "m2", "d1", "<=", 0.3262), ("m2", "m0", "y", "<=", 5.7173)))
+
+
+def _short_learned_stroke_car_machine(env) -> StateMachine:
+    """``nsrl train car --seed 41``'s machine at d4a7c04: its reverse stroke m1 ends on
+    ``y ≤ 5.57``, which in training came as close as 0.37 to the back car."""
+    return _car_machine(env, ((4.165, -4.379), (-2.622, -3.576), (4.176, 4.667)), (
+        (START, "m2", "y", "<=", 5.31), ("m1", "m2", "y", "<=", 5.5728),
+        ("m2", "m0", "x", "<=", -1.6990), ("m2", "m1", "d1", "<=", 0.3257)))
+
+
+@pytest.fixture(scope="module")
+def stroke_end_episodes():
+    from nsrl.envs import make
+    from nsrl.learn.adaptive import AdaptiveConfig, _Run
+
+    env = make("car")
+    run = _Run(env, AdaptiveConfig.for_env(env).resolved(env), 64)  # the run's own validation episodes
+    return env, run.val_params, run.val_inits, run.trial_caps()
+
+
+def test_a_reverse_stroke_that_ends_at_a_depth_ends_on_the_back_gap(stroke_end_episodes):
+    from nsrl.learn.clearance import rewrite_stroke_ends
+
+    env, params, inits, caps = stroke_end_episodes
+    learned = _depth_reverse_car_machine(env)
+    machine, changes = rewrite_stroke_ends(env, learned, params, inits, caps, margin=0.1)
+    assert [(c.source, c.target, c.feature, c.op, c.new_feature) for c in changes] == [("m2", "m0", "y", "<=", "d2")]
+    change = changes[0]
+    assert change.learned == pytest.approx(5.7173)
+    assert 0.0 < change.closest_safe < 0.4 and change.threshold == pytest.approx(change.closest_safe + 0.1)
+    assert "y ≤ 5.717 → d2 ≤" in change.describe()
+    assert machine.guard("m2", "m0") == Threshold(env.feature_index("d2"), "<=", change.threshold)
+    # The exit to the lane (m0 → m1, x ≤ -1.14) approaches the front car too, but no guard on
+    # d1 can end the manoeuvre there, so it stays.
+    assert machine.guard("m0", "m1") == learned.guard("m0", "m1")
+    required = _success(env, learned, params, inits, caps)
+    assert _success(env, machine, params, inits, caps) >= required
+    assert evaluate(env, learned, "test", 200, seed=1).success < 0.95
+    assert evaluate(env, machine, "test", 200, seed=1).success >= 0.99
+
+
+def test_a_stroke_the_clearance_would_cut_short_keeps_its_learned_guard(stroke_end_episodes):
+    from nsrl.envs import make
+    from nsrl.learn.adaptive import AdaptiveConfig, _Run
+    from nsrl.learn.clearance import rewrite_stroke_ends
+
+    env = make("car")
+    run = _Run(env, AdaptiveConfig.for_env(env).resolved(env), 41)
+    learned = _short_learned_stroke_car_machine(env)
+    machine, changes = rewrite_stroke_ends(env, learned, run.val_params, run.val_inits, run.trial_caps(), 0.1)
+    assert (machine, changes) == (learned, [])
+    # Without that check the rewrite would pass validation and lose test episodes: the reverse
+    # stroke would need d2 ≤ 0.41 + 0.1, where the learned one backed up to 0.37.
+    cut_short = learned.replace_guard("m1", "m2", Threshold(env.feature_index("d2"), "<=", 0.51))
+    assert _success(env, cut_short, run.val_params, run.val_inits, run.trial_caps()) == 1.0
+    assert evaluate(env, cut_short, "test", 300, seed=1).success < evaluate(env, learned, "test", 300, seed=1).success
+
+
+def test_stroke_ends_need_clearances_and_a_non_negative_margin(stroke_end_episodes):
+    from nsrl.learn.clearance import rewrite_stroke_ends
+
+    env, params, inits, caps = stroke_end_episodes
+    rover = Rover()
+    rover_params, rover_inits = sample_episodes(rover, jax.random.PRNGKey(0), "train", 5)
+    cautious = _cautious_machine(rover)
+    assert rewrite_stroke_ends(rover, cautious, rover_params, rover_inits, rover.caps, 0.1) == (cautious, [])
+    with pytest.raises(ValueError, match="non-negative"):
+        rewrite_stroke_ends(env, _depth_reverse_car_machine(env), params, inits, caps, margin=-0.1)
+
+
+def test_the_learner_rewrites_stroke_ends_only_when_asked():
+    from nsrl.envs import make
+    from nsrl.learn.adaptive import AdaptiveConfig, tighten_clearances
+
+    env = make("car")
+    learned = _depth_reverse_car_machine(env)
+    config = AdaptiveConfig.for_env(env)
+    machine, rewritten, tightened = tighten_clearances(env, learned, seed=64, margin=0.1, config=config)
+    assert [(g.source, g.target, g.feature) for g in rewritten] == [("m2", "m0", "y")]
+    assert ("m2", "m0") not in {(g.source, g.target) for g in tightened}
+    off = replace(config, stroke_end_rewrite=False)
+    kept, none, _ = tighten_clearances(env, learned, seed=64, margin=0.1, config=off)
+    assert none == [] and kept.guard("m2", "m0") == learned.guard("m2", "m0")

@@ -105,6 +105,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="keep guards that end a stroke on the gap behind it (the car's d1 ≥ c while reversing); "
                         "by default each becomes a guard on the gap ahead (d2 ≤ c') at the closest approach "
                         "training shows safe plus the margin, where that keeps the training success")
+    p.add_argument("--no-stroke-end-rewrite", action="store_true",
+                   help="keep guards that end a stroke on the agent's own position or heading (the car's y ≤ c); "
+                        "by default each becomes a guard on the gap the stroke approaches, found the same way, "
+                        "where training strokes end on it and came at least that close")
     p.add_argument("--refine-generations", type=int, default=None, metavar="G",
                    help="after learning, CEM generations that search the student's mode actions and thresholds "
                         "on its own closed-loop task loss over training episodes; kept only if, on 1000 other "
@@ -221,6 +225,8 @@ def config_from_args(args: argparse.Namespace, env: Env) -> AdaptiveConfig:
         cfg = replace(cfg, clearance_margin=None if args.clearance_margin == "off" else args.clearance_margin)
     if args.no_clearance_rewrite:
         cfg = replace(cfg, clearance_rewrite=False)
+    if args.no_stroke_end_rewrite:
+        cfg = replace(cfg, stroke_end_rewrite=False)
     if args.single_start is not None:
         cfg = replace(cfg, single_start=args.single_start == "on")
     if args.refine_generations is not None:

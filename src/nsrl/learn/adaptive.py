@@ -29,7 +29,9 @@ feature read where the first pass ends (``refine.loop_split_rounds``,
 :mod:`nsrl.learn.loop_split`), and guards on obstacle clearances are moved to the
 closest approach the validation episodes show to be safe plus a margin
 (``clearance_margin``, :mod:`nsrl.learn.clearance`), a stroke that ends on the gap behind it
-first rewritten to end on the gap ahead (``clearance_rewrite``); before those, where
+first rewritten to end on the gap ahead (``clearance_rewrite``), and one that ends on the
+agent's own position or heading rewritten to end on the gap it approaches
+(``stroke_end_rewrite``); before those, where
 ``single_start`` is on, the start keeps only its edge to the most common first mode
 (:mod:`nsrl.learn.start_mode`). With ``best_of`` above 1 this whole
 pipeline runs that many times with different seeds, and the machine with the lowest
@@ -56,7 +58,8 @@ import numpy as np
 from nsrl.envs.base import Env, EvalCaps
 from nsrl.errors import UserInputError
 from nsrl.evaluation import sample_episodes
-from nsrl.learn.clearance import RewrittenGuard, TightenedGuard, rewrite_receding_guards, tighten_clearance_guards
+from nsrl.learn.clearance import (RewrittenGuard, TightenedGuard, rewrite_receding_guards, rewrite_stroke_ends,
+                                  tighten_clearance_guards)
 from nsrl.learn.em import ModeGaussians
 from nsrl.learn.guard_search import GuardSearchResult, search_and_accept
 from nsrl.learn.loop_split import LoopSplitResult, split_and_tune
@@ -150,6 +153,11 @@ class AdaptiveConfig:
     #: clearance at the closest safe approach plus the margin, where that keeps the validation
     #: success (:func:`nsrl.learn.clearance.rewrite_receding_guards`). Post-processing too.
     clearance_rewrite: bool = True
+    #: after that rewrite, each guard on a feature that is not a clearance (the car's position
+    #: or heading) becomes ``g ≤ c'`` on the clearance its mode approaches, found the same way,
+    #: where validation strokes end on it and the learned stroke came at least as close
+    #: (:func:`nsrl.learn.clearance.rewrite_stroke_ends`). Post-processing too.
+    stroke_end_rewrite: bool = True
     #: after refinement, before the clearance steps: where the start has edges to more than
     #: one mode, keep only the edge to the mode most validation episodes begin in, if that
     #: keeps their success (:mod:`nsrl.learn.start_mode`). Off here; the car's budget turns it
@@ -319,7 +327,8 @@ class FitResult:
     seconds_before_resume: float = 0.0
     #: the guards that clearance tightening moved, with EM's thresholds
     tightened: tuple[TightenedGuard, ...] = ()
-    #: the guards ``f ≥ c`` on a clearance that were rewritten to ``g ≤ c'`` before tightening
+    #: the guards (``f ≥ c`` on a clearance, or on the agent's own state) rewritten to
+    #: ``g ≤ c'`` on a clearance before tightening
     rewritten: tuple[RewrittenGuard, ...] = ()
     #: the start edges dropped by ``single_start`` (``None``: none dropped, or off)
     start_choice: StartChoice | None = None
@@ -478,10 +487,11 @@ class AdaptiveTeaching:
 def tighten_clearances(env: Env, machine: StateMachine, seed: int, margin: float,
                        config: AdaptiveConfig | None = None
                        ) -> tuple[StateMachine, list[RewrittenGuard], list[TightenedGuard]]:
-    """Clearance tightening, with the rewrite of receding guards before it where ``config``
-    has ``clearance_rewrite``, exactly as :meth:`AdaptiveTeaching.fit` applies it after a run
-    with ``seed`` and ``config`` (the same validation episodes and caps), with ``margin``;
-    for studying the margin on a learned machine without learning it again."""
+    """Clearance tightening, with the rewrites before it where ``config`` has
+    ``clearance_rewrite`` or ``stroke_end_rewrite``, exactly as :meth:`AdaptiveTeaching.fit`
+    applies it after a run with ``seed`` and ``config`` (the same validation episodes and
+    caps), with ``margin``; for studying the margin on a learned machine without learning it
+    again."""
     cfg = (config or AdaptiveConfig.for_env(env)).resolved(env)
     return _Run(env, cfg, seed).tighten(machine, margin)
 
@@ -678,11 +688,15 @@ class _Run:
     def tighten(self, machine: StateMachine, margin: float
                 ) -> tuple[StateMachine, list[RewrittenGuard], list[TightenedGuard]]:
         """Clearance tightening on this run's validation episodes (the learning split), after
-        the rewrite of receding guards where ``clearance_rewrite`` is on."""
+        the rewrite of receding guards where ``clearance_rewrite`` is on and of guards on the
+        agent's own state where ``stroke_end_rewrite`` is on."""
         episodes = (self.val_params, self.val_inits, self.trial_caps())
         rewritten: list[RewrittenGuard] = []
         if self.cfg.clearance_rewrite:
             machine, rewritten = rewrite_receding_guards(self.env, machine, *episodes, margin)
+        if self.cfg.stroke_end_rewrite:
+            machine, stroke_ends = rewrite_stroke_ends(self.env, machine, *episodes, margin)
+            rewritten += stroke_ends
         machine, tightened = tighten_clearance_guards(self.env, machine, *episodes, margin,
                                                       skip={(g.source, g.target) for g in rewritten})
         return machine, rewritten, tightened
@@ -779,7 +793,7 @@ class _Run:
         # Refinement and clearance tightening run after the loop, so they may change too.
         # So may the number of learning runs: each run has its own checkpoint.
         after_loop = {"max_iterations": None, "clearance_margin": None, "clearance_rewrite": None,
-                      "single_start": None, "refine": None, "best_of": None}
+                      "stroke_end_rewrite": None, "single_start": None, "refine": None, "best_of": None}
         saved = dict(state.get("config") or {}, **after_loop)
         saved.setdefault("fallback_guard_atoms", None)  # written before fallbacks existed
         saved.setdefault("objective_weight", 1.0)  # written before the weight existed: the full objective

@@ -32,10 +32,23 @@ safe plus the margin, where that keeps the learned machine's validation success:
               [0, the largest g seen in the mode] for the first passing value, then bisection)
     f ≥ c  ←  g ≤ c'_safe + margin   (or c'_safe where the margin loses success)
 
+:func:`rewrite_stroke_ends` (since session 28) does the same for strokes that end on the
+agent's own state, a guard on a feature that is not a clearance (on the car its position
+``x``, ``y`` or heading ``5θ``): in a tighter space a reverse stroke that ends at a learned
+depth ``y ≤ c`` may not back up far enough for the next forward stroke, which then ends at
+once, and the car inches forward into the front car (seeds 19, 46, 64, 73). Such a guard
+becomes ``g ≤ c'`` on the clearance ``g`` the mode approaches (the one that shrinks on
+average over the mode's validation steps), ``c'`` found as above. It is kept only where the
+validation episodes show the stroke ending on that guard, and where the closest safe
+``c'_safe`` is no larger than the closest approach at which the learned guard ended a
+validation stroke: a stroke that must stop short of where the learned one stopped is not one
+the clearance made safe (seed 41 needed 0.41 where its learned stroke came to 0.37, and its
+rewrite lost 6.5 % of its test episodes).
+
 This reads only training episodes. It is an inductive bias, "use the space, keep a margin",
 not part of the thesis' algorithm; environments opt in through ``Env.clearance_features``
-and :class:`nsrl.learn.adaptive.AdaptiveConfig` sets the margin (``None`` turns both off;
-``clearance_rewrite=False`` turns off the rewrite alone).
+and :class:`nsrl.learn.adaptive.AdaptiveConfig` sets the margin (``None`` turns all three
+off; ``clearance_rewrite=False`` and ``stroke_end_rewrite=False`` turn off one rewrite each).
 """
 
 from __future__ import annotations
@@ -78,14 +91,16 @@ class RewrittenGuard:
 
     source: str
     target: str
-    feature: str  #: the clearance the learned guard ``feature ≥ learned`` reads
+    feature: str  #: the feature the learned guard ``feature op learned`` reads
     learned: float
     new_feature: str  #: the clearance the new guard ``new_feature ≤ threshold`` reads
     closest_safe: float  #: the smallest threshold with the learned validation success
     threshold: float  #: the new guard's threshold in the returned machine
+    op: str = ">="  #: the learned guard's comparison
 
     def describe(self) -> str:
-        return (f"{self.source} → {self.target}: {self.feature} ≥ {self.learned:.3f} → {self.new_feature} ≤ "
+        op = "≥" if self.op == ">=" else "≤"
+        return (f"{self.source} → {self.target}: {self.feature} {op} {self.learned:.3f} → {self.new_feature} ≤ "
                 f"{self.threshold:.3f} (closest safe {self.closest_safe:.3f})")
 
 
@@ -108,15 +123,50 @@ def _smallest_passing(passes: Callable[[float], bool], low: float, high: float, 
     return high
 
 
+@dataclass(frozen=True)
+class _Recorded:
+    """The validation episodes' first ``record_steps`` steps under one machine."""
+
+    features: np.ndarray  #: (n, T + 1, F), the features of every recorded state
+    modes: np.ndarray  #: (n, T), the mode active at each step
+    taken: np.ndarray  #: (n, T), whether the episode was still running at that step
+
+    def in_mode(self, mode: int) -> np.ndarray:
+        """Where ``mode`` is active, (n, T)."""
+        return (self.modes == mode) & self.taken
+
+    def switches(self, source: int, target: int) -> np.ndarray:
+        """The features of every state at which the machine switched from ``source`` to ``target``."""
+        fired = (self.modes[:, :-1] == source) & (self.modes[:, 1:] == target) & self.taken[:, 1:]
+        return self.features[:, 1:-1][fired]
+
+
+def _record(env: Env, machine: StateMachine, params: Params, inits: Array, caps: EvalCaps,
+            record_steps: int) -> _Recorded:
+    arrays = compile_machine(machine)
+    runs = jax.vmap(lambda p, x: record_rollout(env, arrays, p, x, caps, record_steps))(params, inits)
+    features = jax.vmap(jax.vmap(env.features, in_axes=(0, None)))(runs.states, params)
+    steps = np.arange(runs.modes.shape[1])[None, :]
+    return _Recorded(np.asarray(features), np.asarray(runs.modes), steps < np.asarray(runs.length)[:, None])
+
+
 def _values_in_mode(env: Env, machine: StateMachine, mode: str, params: Params, inits: Array, caps: EvalCaps,
                     record_steps: int) -> np.ndarray:
     """Every feature vector the validation episodes show while ``mode`` is active, (n, F)."""
-    arrays = compile_machine(machine)
-    runs = jax.vmap(lambda p, x: record_rollout(env, arrays, p, x, caps, record_steps))(params, inits)
-    features = jax.vmap(jax.vmap(env.features, in_axes=(0, None)))(runs.states[:, :-1], params)
-    steps = np.arange(runs.modes.shape[1])[None, :]
-    active = (np.asarray(runs.modes) == machine.mode_index(mode)) & (steps < np.asarray(runs.length)[:, None])
-    return np.asarray(features)[active]
+    recorded = _record(env, machine, params, inits, caps, record_steps)
+    return recorded.features[:, :-1][recorded.in_mode(machine.mode_index(mode))]
+
+
+def _closest_safe_end(passes: Callable[[float], bool], largest: float, scan_points: int,
+                      bisection_steps: int) -> float | None:
+    """The smallest threshold that ``passes``: the first of ``scan_points`` evenly spaced
+    values in ``(0, largest]`` that passes, then bisection below it; ``None`` if none passes."""
+    scan = [largest * (k + 1) / scan_points for k in range(scan_points)]
+    first = next((k for k, value in enumerate(scan) if passes(value)), None)
+    if first is None:
+        return None
+    low = 0.0 if first == 0 else scan[first - 1]
+    return _smallest_passing(passes, low, scan[first], bisection_steps)
 
 
 def rewrite_receding_guards(env: Env, machine: StateMachine, params: Params, inits: Array, caps: EvalCaps,
@@ -156,15 +206,68 @@ def rewrite_receding_guards(env: Env, machine: StateMachine, params: Params, ini
             def ending_at(value: float, edge: Transition = transition, feature: int = other) -> StateMachine:
                 return machine.replace_guard(edge.source, edge.target, Threshold(feature, "<=", value))
 
-            scan = [largest * (k + 1) / scan_points for k in range(scan_points)]
-            first = next((k for k, value in enumerate(scan) if success(ending_at(value)) >= required), None)
-            if first is None:
+            high = _closest_safe_end(lambda v: success(ending_at(v)) >= required, largest, scan_points,
+                                     bisection_steps)
+            if high is None:
                 continue
-            low = 0.0 if first == 0 else scan[first - 1]
-            high = _smallest_passing(lambda v: success(ending_at(v)) >= required, low, scan[first], bisection_steps)
             threshold = high + margin if success(ending_at(high + margin)) >= required else high
             changes.append(RewrittenGuard(transition.source, transition.target, env.feature_names[guard.feature],
                                           float(guard.threshold), env.feature_names[other], high, threshold))
+            machine = ending_at(threshold)
+            break
+    return machine, changes
+
+
+def rewrite_stroke_ends(env: Env, machine: StateMachine, params: Params, inits: Array, caps: EvalCaps,
+                        margin: float, scan_points: int = 16, bisection_steps: int = 10,
+                        record_steps: int = 2000) -> tuple[StateMachine, list[RewrittenGuard]]:
+    """Replace every mode-to-mode guard ``f ≥ c`` or ``f ≤ c`` on a feature that is not one of
+    ``env.clearance_features`` by ``g ≤ c'`` on the clearance ``g`` its source mode approaches
+    (the first, by how fast it shrinks on average over the mode's validation steps, that
+    works), one guard after another in the machine's order.
+
+    ``c'`` is found as in :func:`rewrite_receding_guards`. A guard stays where no validation
+    stroke ends on it, where no value passes, or where the closest safe ``c'`` exceeds the
+    smallest ``g`` at which the learned guard ended a validation stroke (the rewritten stroke
+    would have to stop short of the learned one). Start guards and compound guards are left
+    alone. Returns the machine and the guards replaced.
+    """
+    if margin < 0:
+        raise ValueError(f"clearance margin must be non-negative, got {margin}")
+    clearance = [env.feature_index(name) for name in env.clearance_features]
+    if not clearance:
+        return machine, []
+    success = _success_on(env, params, inits, caps)
+    required = success(machine)
+    changes: list[RewrittenGuard] = []
+    for transition in machine.transitions:
+        guard = transition.guard
+        if transition.source == START or not isinstance(guard, Threshold) or guard.feature in clearance:
+            continue
+        recorded = _record(env, machine, params, inits, caps, record_steps)
+        source = machine.mode_index(transition.source)
+        active = recorded.in_mode(source)
+        ends = recorded.switches(source, machine.mode_index(transition.target))
+        if not active.any() or not len(ends):
+            continue
+        seen = recorded.features[:, :-1][active]
+        shrink = (recorded.features[:, 1:] - recorded.features[:, :-1])[active].mean(axis=0)
+        for other in sorted((f for f in clearance if shrink[f] < 0), key=lambda f: shrink[f]):
+            largest = float(seen[:, other].max())
+            if not largest > 0:
+                continue
+
+            def ending_at(value: float, edge: Transition = transition, feature: int = other) -> StateMachine:
+                return machine.replace_guard(edge.source, edge.target, Threshold(feature, "<=", value))
+
+            high = _closest_safe_end(lambda v: success(ending_at(v)) >= required, largest, scan_points,
+                                     bisection_steps)
+            if high is None or high > float(ends[:, other].min()):
+                continue
+            threshold = high + margin if success(ending_at(high + margin)) >= required else high
+            changes.append(RewrittenGuard(transition.source, transition.target, env.feature_names[guard.feature],
+                                          float(guard.threshold), env.feature_names[other], high, threshold,
+                                          op=guard.op))
             machine = ending_at(threshold)
             break
     return machine, changes
@@ -180,7 +283,8 @@ def tighten_clearance_guards(env: Env, machine: StateMachine, params: Params, in
     ``c_safe`` is found by bisection on ``[0, c]`` over the episodes ``(params, inits)``: the
     smallest threshold whose success rate is at least the learned machine's. Start guards
     (which only pick the first mode), compound guards and the edges ``(source, target)`` in
-    ``skip`` (those :func:`rewrite_receding_guards` has just set) are left alone. Returns the
+    ``skip`` (those :func:`rewrite_receding_guards` and :func:`rewrite_stroke_ends` have just
+    set) are left alone. Returns the
     machine and the guards whose threshold changed.
     """
     if margin < 0:
