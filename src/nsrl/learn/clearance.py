@@ -169,6 +169,29 @@ def _closest_safe_end(passes: Callable[[float], bool], largest: float, scan_poin
     return _smallest_passing(passes, low, scan[first], bisection_steps)
 
 
+def _end_on_approach(env: Env, machine: StateMachine, edge: Transition, feature: int,
+                     success: Callable[[StateMachine], float], required: float, largest: float, margin: float,
+                     scan_points: int, bisection_steps: int, most: float = float("inf")
+                     ) -> tuple[StateMachine, RewrittenGuard] | None:
+    """``edge``'s guard replaced by ``feature ≤ c'``, ``c'`` the closest safe threshold (found by
+    :func:`_closest_safe_end` on ``(0, largest]``) plus ``margin``, or without the margin where
+    that loses success; ``None`` where no threshold keeps ``required`` or the closest safe one
+    exceeds ``most``."""
+
+    def ending_at(value: float) -> StateMachine:
+        return machine.replace_guard(edge.source, edge.target, Threshold(feature, "<=", value))
+
+    high = _closest_safe_end(lambda v: success(ending_at(v)) >= required, largest, scan_points, bisection_steps)
+    if high is None or high > most:
+        return None
+    threshold = high + margin if success(ending_at(high + margin)) >= required else high
+    learned = edge.guard
+    assert isinstance(learned, Threshold)
+    return ending_at(threshold), RewrittenGuard(
+        edge.source, edge.target, env.feature_names[learned.feature], float(learned.threshold),
+        env.feature_names[feature], high, threshold, op=learned.op)
+
+
 def rewrite_receding_guards(env: Env, machine: StateMachine, params: Params, inits: Array, caps: EvalCaps,
                             margin: float, scan_points: int = 16, bisection_steps: int = 10,
                             record_steps: int = 2000) -> tuple[StateMachine, list[RewrittenGuard]]:
@@ -202,18 +225,12 @@ def rewrite_receding_guards(env: Env, machine: StateMachine, params: Params, ini
             largest = float(seen[:, other].max()) if len(seen) else 0.0
             if not largest > 0:
                 continue
-
-            def ending_at(value: float, edge: Transition = transition, feature: int = other) -> StateMachine:
-                return machine.replace_guard(edge.source, edge.target, Threshold(feature, "<=", value))
-
-            high = _closest_safe_end(lambda v: success(ending_at(v)) >= required, largest, scan_points,
-                                     bisection_steps)
-            if high is None:
+            rewrite = _end_on_approach(env, machine, transition, other, success, required, largest, margin,
+                                       scan_points, bisection_steps)
+            if rewrite is None:
                 continue
-            threshold = high + margin if success(ending_at(high + margin)) >= required else high
-            changes.append(RewrittenGuard(transition.source, transition.target, env.feature_names[guard.feature],
-                                          float(guard.threshold), env.feature_names[other], high, threshold))
-            machine = ending_at(threshold)
+            machine, change = rewrite
+            changes.append(change)
             break
     return machine, changes
 
@@ -256,19 +273,12 @@ def rewrite_stroke_ends(env: Env, machine: StateMachine, params: Params, inits: 
             largest = float(seen[:, other].max())
             if not largest > 0:
                 continue
-
-            def ending_at(value: float, edge: Transition = transition, feature: int = other) -> StateMachine:
-                return machine.replace_guard(edge.source, edge.target, Threshold(feature, "<=", value))
-
-            high = _closest_safe_end(lambda v: success(ending_at(v)) >= required, largest, scan_points,
-                                     bisection_steps)
-            if high is None or high > float(ends[:, other].min()):
+            rewrite = _end_on_approach(env, machine, transition, other, success, required, largest, margin,
+                                       scan_points, bisection_steps, most=float(ends[:, other].min()))
+            if rewrite is None:
                 continue
-            threshold = high + margin if success(ending_at(high + margin)) >= required else high
-            changes.append(RewrittenGuard(transition.source, transition.target, env.feature_names[guard.feature],
-                                          float(guard.threshold), env.feature_names[other], high, threshold,
-                                          op=guard.op))
-            machine = ending_at(threshold)
+            machine, change = rewrite
+            changes.append(change)
             break
     return machine, changes
 
