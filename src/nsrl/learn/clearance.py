@@ -53,7 +53,8 @@ off; ``clearance_rewrite=False`` and ``stroke_end_rewrite=False`` turn off one r
 
 from __future__ import annotations
 
-from collections.abc import Callable, Collection
+import math
+from collections.abc import Callable, Collection, Iterable
 from dataclasses import dataclass, replace
 
 import jax
@@ -150,13 +151,6 @@ def _record(env: Env, machine: StateMachine, params: Params, inits: Array, caps:
     return _Recorded(np.asarray(features), np.asarray(runs.modes), steps < np.asarray(runs.length)[:, None])
 
 
-def _values_in_mode(env: Env, machine: StateMachine, mode: str, params: Params, inits: Array, caps: EvalCaps,
-                    record_steps: int) -> np.ndarray:
-    """Every feature vector the validation episodes show while ``mode`` is active, (n, F)."""
-    recorded = _record(env, machine, params, inits, caps, record_steps)
-    return recorded.features[:, :-1][recorded.in_mode(machine.mode_index(mode))]
-
-
 def _closest_safe_end(passes: Callable[[float], bool], largest: float, scan_points: int,
                       bisection_steps: int) -> float | None:
     """The smallest threshold that ``passes``: the first of ``scan_points`` evenly spaced
@@ -169,27 +163,57 @@ def _closest_safe_end(passes: Callable[[float], bool], largest: float, scan_poin
     return _smallest_passing(passes, low, scan[first], bisection_steps)
 
 
-def _end_on_approach(env: Env, machine: StateMachine, edge: Transition, feature: int,
-                     success: Callable[[StateMachine], float], required: float, largest: float, margin: float,
-                     scan_points: int, bisection_steps: int, most: float = float("inf")
+def _end_on_approach(env: Env, machine: StateMachine, edge: Transition,
+                     candidates: Iterable[tuple[int, float, float]], success: Callable[[StateMachine], float],
+                     required: float, margin: float, scan_points: int, bisection_steps: int
                      ) -> tuple[StateMachine, RewrittenGuard] | None:
-    """``edge``'s guard replaced by ``feature ≤ c'``, ``c'`` the closest safe threshold (found by
-    :func:`_closest_safe_end` on ``(0, largest]``) plus ``margin``, or without the margin where
-    that loses success; ``None`` where no threshold keeps ``required`` or the closest safe one
-    exceeds ``most``."""
-
-    def ending_at(value: float) -> StateMachine:
-        return machine.replace_guard(edge.source, edge.target, Threshold(feature, "<=", value))
-
-    high = _closest_safe_end(lambda v: success(ending_at(v)) >= required, largest, scan_points, bisection_steps)
-    if high is None or high > most:
-        return None
-    threshold = high + margin if success(ending_at(high + margin)) >= required else high
+    """``edge``'s guard replaced by ``g ≤ c'`` for the first candidate ``(g, largest, most)``
+    that works: ``c'`` the closest safe threshold (found by :func:`_closest_safe_end` on
+    ``(0, largest]``) plus ``margin``, or without the margin where that loses success. A
+    candidate fails where ``largest`` is not positive, no threshold keeps ``required``, or the
+    closest safe one exceeds ``most``; ``None`` where every candidate fails."""
     learned = edge.guard
     assert isinstance(learned, Threshold)
-    return ending_at(threshold), RewrittenGuard(
-        edge.source, edge.target, env.feature_names[learned.feature], float(learned.threshold),
-        env.feature_names[feature], high, threshold, op=learned.op)
+    for feature, largest, most in candidates:
+        if not largest > 0:
+            continue
+
+        def ending_at(value: float, g: int = feature) -> StateMachine:
+            return machine.replace_guard(edge.source, edge.target, Threshold(g, "<=", value))
+
+        high = _closest_safe_end(lambda v: success(ending_at(v)) >= required, largest, scan_points, bisection_steps)
+        if high is None or high > most:
+            continue
+        threshold = high + margin if success(ending_at(high + margin)) >= required else high
+        return ending_at(threshold), RewrittenGuard(
+            edge.source, edge.target, env.feature_names[learned.feature], float(learned.threshold),
+            env.feature_names[feature], high, threshold, op=learned.op)
+    return None
+
+
+def _rewrite_edges(env: Env, machine: StateMachine, params: Params, inits: Array, caps: EvalCaps, margin: float,
+                   scan_points: int, bisection_steps: int, record_steps: int,
+                   eligible: Callable[[Transition], bool],
+                   candidates: Callable[[StateMachine, Transition, _Recorded], Iterable[tuple[int, float, float]]]
+                   ) -> tuple[StateMachine, list[RewrittenGuard]]:
+    """The rewrites' shared loop: each ``eligible`` edge, in the machine's order, ends on the
+    first of its ``candidates`` that works (:func:`_end_on_approach`), read from the
+    validation episodes under the machine as rewritten so far."""
+    success = _success_on(env, params, inits, caps)
+    required = success(machine)
+    changes: list[RewrittenGuard] = []
+    recorded: _Recorded | None = None  # of the current machine; recorded again after each rewrite
+    for transition in machine.transitions:
+        if transition.source == START or not isinstance(transition.guard, Threshold) or not eligible(transition):
+            continue
+        recorded = recorded or _record(env, machine, params, inits, caps, record_steps)
+        rewrite = _end_on_approach(env, machine, transition, candidates(machine, transition, recorded), success,
+                                   required, margin, scan_points, bisection_steps)
+        if rewrite is not None:
+            machine, change = rewrite
+            changes.append(change)
+            recorded = None
+    return machine, changes
 
 
 def rewrite_receding_guards(env: Env, machine: StateMachine, params: Params, inits: Array, caps: EvalCaps,
@@ -212,27 +236,17 @@ def rewrite_receding_guards(env: Env, machine: StateMachine, params: Params, ini
     clearance = sorted(env.feature_index(name) for name in env.clearance_features)
     if len(clearance) < 2:
         return machine, []
-    success = _success_on(env, params, inits, caps)
-    required = success(machine)
-    changes: list[RewrittenGuard] = []
-    for transition in machine.transitions:
-        guard = transition.guard
-        if (transition.source == START or not isinstance(guard, Threshold) or guard.op != ">="
-                or guard.feature not in clearance):
-            continue
-        seen = _values_in_mode(env, machine, transition.source, params, inits, caps, record_steps)
-        for other in (f for f in clearance if f != guard.feature):
-            largest = float(seen[:, other].max()) if len(seen) else 0.0
-            if not largest > 0:
-                continue
-            rewrite = _end_on_approach(env, machine, transition, other, success, required, largest, margin,
-                                       scan_points, bisection_steps)
-            if rewrite is None:
-                continue
-            machine, change = rewrite
-            changes.append(change)
-            break
-    return machine, changes
+
+    def receding(edge: Transition) -> bool:
+        return edge.guard.op == ">=" and edge.guard.feature in clearance  # type: ignore[union-attr]
+
+    def others(current: StateMachine, edge: Transition, recorded: _Recorded):
+        seen = recorded.features[:, :-1][recorded.in_mode(current.mode_index(edge.source))]
+        return ((f, float(seen[:, f].max()) if len(seen) else 0.0, math.inf)
+                for f in clearance if f != edge.guard.feature)  # type: ignore[union-attr]
+
+    return _rewrite_edges(env, machine, params, inits, caps, margin, scan_points, bisection_steps, record_steps,
+                          receding, others)
 
 
 def rewrite_stroke_ends(env: Env, machine: StateMachine, params: Params, inits: Array, caps: EvalCaps,
@@ -254,33 +268,23 @@ def rewrite_stroke_ends(env: Env, machine: StateMachine, params: Params, inits: 
     clearance = [env.feature_index(name) for name in env.clearance_features]
     if not clearance:
         return machine, []
-    success = _success_on(env, params, inits, caps)
-    required = success(machine)
-    changes: list[RewrittenGuard] = []
-    for transition in machine.transitions:
-        guard = transition.guard
-        if transition.source == START or not isinstance(guard, Threshold) or guard.feature in clearance:
-            continue
-        recorded = _record(env, machine, params, inits, caps, record_steps)
-        source = machine.mode_index(transition.source)
+
+    def on_own_state(edge: Transition) -> bool:
+        return edge.guard.feature not in clearance  # type: ignore[union-attr]
+
+    def approached(current: StateMachine, edge: Transition, recorded: _Recorded):
+        source = current.mode_index(edge.source)
         active = recorded.in_mode(source)
-        ends = recorded.switches(source, machine.mode_index(transition.target))
+        ends = recorded.switches(source, current.mode_index(edge.target))
         if not active.any() or not len(ends):
-            continue
+            return ()  # no validation stroke ends on this guard
         seen = recorded.features[:, :-1][active]
         shrink = (recorded.features[:, 1:] - recorded.features[:, :-1])[active].mean(axis=0)
-        for other in sorted((f for f in clearance if shrink[f] < 0), key=lambda f: shrink[f]):
-            largest = float(seen[:, other].max())
-            if not largest > 0:
-                continue
-            rewrite = _end_on_approach(env, machine, transition, other, success, required, largest, margin,
-                                       scan_points, bisection_steps, most=float(ends[:, other].min()))
-            if rewrite is None:
-                continue
-            machine, change = rewrite
-            changes.append(change)
-            break
-    return machine, changes
+        return ((f, float(seen[:, f].max()), float(ends[:, f].min()))
+                for f in sorted((f for f in clearance if shrink[f] < 0), key=lambda f: shrink[f]))
+
+    return _rewrite_edges(env, machine, params, inits, caps, margin, scan_points, bisection_steps, record_steps,
+                          on_own_state, approached)
 
 
 def tighten_clearance_guards(env: Env, machine: StateMachine, params: Params, inits: Array, caps: EvalCaps,
