@@ -217,6 +217,13 @@ def test_the_stroke_end_rewrite_is_on_by_default_and_its_flag_turns_it_off():
     assert not off.stroke_end_rewrite and off.clearance_rewrite and off.clearance_margin == 0.1
 
 
+def test_guard_centering_is_off_by_default_and_its_flag_turns_it_on():
+    for name in ("swimmer", "car"):
+        assert not _config(name, "--out", "unused").center_guards
+        assert _config(name, "--out", "unused", "--center-guards", "on").center_guards
+        assert not _config(name, "--out", "unused", "--center-guards", "off").center_guards
+
+
 def test_the_single_start_flag_overrides_the_benchmark_default():
     assert _config("car", "--out", "unused").single_start
     assert not _config("car", "--out", "unused", "--single-start", "off").single_start

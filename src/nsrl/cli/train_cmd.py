@@ -101,6 +101,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="after learning, keep only the start edge to the mode most training episodes begin "
                         "in, where that keeps the training success (default: the benchmark's, on for the car, "
                         "off elsewhere)")
+    p.add_argument("--center-guards", choices=("on", "off"), default=None,
+                   help="after learning, move each threshold of the mode-to-mode guards to the middle of the "
+                        "range of thresholds that keeps the training success (default off: on the swimmer it mended "
+                        "seeds 10 and 12 and broke seeds 0, 15 and 18, docs/benchmarks/swimmer.md)")
     p.add_argument("--no-clearance-rewrite", action="store_true",
                    help="keep guards that end a stroke on the gap behind it (the car's d1 ≥ c while reversing); "
                         "by default each becomes a guard on the gap ahead (d2 ≤ c') at the closest approach "
@@ -229,6 +233,8 @@ def config_from_args(args: argparse.Namespace, env: Env) -> AdaptiveConfig:
         cfg = replace(cfg, stroke_end_rewrite=False)
     if args.single_start is not None:
         cfg = replace(cfg, single_start=args.single_start == "on")
+    if args.center_guards is not None:
+        cfg = replace(cfg, center_guards=args.center_guards == "on")
     if args.refine_generations is not None:
         if args.refine_generations < 0:
             raise UserInputError(f"--refine-generations must be 0 or more, got {args.refine_generations}")
@@ -308,6 +314,8 @@ def run(args: argparse.Namespace) -> int:
                   f"{s.success_before:.3f} -> {s.success_after:.3f}")
     if result.start_choice is not None:
         print(f"single start: {result.start_choice.describe()}")
+    for atom in result.centered:
+        print(f"centered {atom.to_text()}")
     for guard in result.rewritten:
         print(f"clearance rewrite {guard.describe()}")
     for guard in result.tightened:
@@ -326,7 +334,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"learned in {learn_seconds:.1f} s over {iterations} iterations "
           f"(teacher {result.seconds['teacher']:.1f} s, student {result.seconds['student']:.1f} s, "
           f"validation {result.seconds['validation']:.1f} s, refinement {result.seconds['refinement']:.1f} s, "
-          f"tightening {result.seconds['tightening']:.1f} s"
+          + (f"centering {result.seconds['centering']:.1f} s, " if result.centered else "")
+          + f"tightening {result.seconds['tightening']:.1f} s"
           + (f", selection {result.seconds['selection']:.1f} s over {len(result.runs)} runs" if result.runs else "")
           + (f"; {result.seconds_before_resume:.1f} s of it before the resume" if args.resume else "")
           + f"); wrote {out / 'policy.json'}, {out / 'eval.json'}")

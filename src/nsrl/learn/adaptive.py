@@ -33,7 +33,8 @@ first rewritten to end on the gap ahead (``clearance_rewrite``), and one that en
 agent's own position or heading rewritten to end on the gap it approaches
 (``stroke_end_rewrite``); before those, where
 ``single_start`` is on, the start keeps only its edge to the most common first mode
-(:mod:`nsrl.learn.start_mode`). With ``best_of`` above 1 this whole
+(:mod:`nsrl.learn.start_mode`), and where ``center_guards`` is on each threshold moves to the
+middle of the range that keeps the validation success (:mod:`nsrl.learn.centering`). With ``best_of`` above 1 this whole
 pipeline runs that many times with different seeds, and the machine with the lowest
 refinement loss on fresh training episodes is kept. A checkpoint is written after every
 iteration (one file per attempt and run); :meth:`AdaptiveTeaching.fit` with ``resume=True``
@@ -65,6 +66,7 @@ from nsrl.learn.guard_search import GuardSearchResult, search_and_accept
 from nsrl.learn.loop_split import LoopSplitResult, split_and_tune
 from nsrl.learn.loopfree import Plan, plan_actions, plan_from_segments, replay_plan
 from nsrl.learn.references import sample_references
+from nsrl.learn.centering import CenteredAtom, center_guards
 from nsrl.learn.refine import RefineConfig, RefineResult, mean_refinement_loss, refine_machine
 from nsrl.learn.segments import SegmentData, collect_segments
 from nsrl.learn.start_mode import StartChoice, keep_majority_start
@@ -163,6 +165,12 @@ class AdaptiveConfig:
     #: keeps their success (:mod:`nsrl.learn.start_mode`). Off here; the car's budget turns it
     #: on. A post-processing step, so a checkpoint resumes under any value.
     single_start: bool = False
+    #: after the start step, before the clearance steps: each threshold atom of a
+    #: mode-to-mode guard moves to the middle of the interval of thresholds that keeps the
+    #: validation success (:mod:`nsrl.learn.centering`). Off on every benchmark (on the
+    #: swimmer it mended two seeds and broke three, session 29). A
+    #: post-processing step, so a checkpoint resumes under any value.
+    center_guards: bool = False
     teacher: TeacherConfig = field(default_factory=TeacherConfig)
     student: StudentConfig = field(default_factory=StudentConfig)
     #: after the loop (before clearance tightening), the kept student's mode actions and
@@ -332,6 +340,9 @@ class FitResult:
     rewritten: tuple[RewrittenGuard, ...] = ()
     #: the start edges dropped by ``single_start`` (``None``: none dropped, or off)
     start_choice: StartChoice | None = None
+    #: the threshold atoms that ``center_guards`` moved
+    centered: tuple[CenteredAtom, ...] = ()
+    seconds_centering: float = 0.0
     seconds_tightening: float = 0.0
     #: what student refinement did (``None``: it was off)
     refinement: RefineResult | None = None
@@ -358,6 +369,7 @@ class FitResult:
         return {"iterations": len(self.history), "best_iteration": self.best_iteration,
                 "guard_atoms": self.guard_atoms, "earlier_attempts": [a.summary() for a in self.attempts],
                 "single_start": None if self.start_choice is None else asdict(self.start_choice),
+                "centered_guards": [g.to_dict() for g in self.centered],
                 "rewritten_guards": [asdict(g) for g in self.rewritten],
                 "tightened_guards": [asdict(g) for g in self.tightened], "refinement": refinement,
                 "guard_search": None if self.guard_search is None else self.guard_search.to_dict(),
@@ -378,6 +390,7 @@ class FitResult:
             "student": sum(r.seconds_student for r in records),
             "validation": sum(r.seconds_validation for r in records),
             "refinement": self.seconds_refinement,
+            "centering": self.seconds_centering,
             "tightening": self.seconds_tightening,
         }
 
@@ -476,6 +489,12 @@ class AdaptiveTeaching:
             machine, choice = keep_majority_start(run.env, result.machine, run.val_params, run.val_inits,
                                                   run.trial_caps())
             result = replace(result, machine=machine, start_choice=choice)
+        if cfg.center_guards:
+            t0 = time.perf_counter()
+            machine, centered = center_guards(run.env, result.machine, run.val_params, run.val_inits,
+                                              run.validation_caps())
+            result = replace(result, machine=machine, centered=tuple(centered),
+                             seconds_centering=time.perf_counter() - t0)
         if cfg.clearance_margin is None:
             return result, run
         t0 = time.perf_counter()
@@ -494,6 +513,16 @@ def tighten_clearances(env: Env, machine: StateMachine, seed: int, margin: float
     again."""
     cfg = (config or AdaptiveConfig.for_env(env)).resolved(env)
     return _Run(env, cfg, seed).tighten(machine, margin)
+
+
+def center_learned_guards(env: Env, machine: StateMachine, seed: int, config: AdaptiveConfig | None = None
+                          ) -> tuple[StateMachine, list[CenteredAtom]]:
+    """Guard centering exactly as :meth:`AdaptiveTeaching.fit` applies it after a run with
+    ``seed`` and ``config`` (the same validation episodes and caps), for studying it on a
+    learned machine without learning it again."""
+    cfg = (config or AdaptiveConfig.for_env(env)).resolved(env)
+    run = _Run(env, cfg, seed)
+    return center_guards(env, machine, run.val_params, run.val_inits, run.validation_caps())
 
 
 class _Run:
@@ -793,7 +822,8 @@ class _Run:
         # Refinement and clearance tightening run after the loop, so they may change too.
         # So may the number of learning runs: each run has its own checkpoint.
         after_loop = {"max_iterations": None, "clearance_margin": None, "clearance_rewrite": None,
-                      "stroke_end_rewrite": None, "single_start": None, "refine": None, "best_of": None}
+                      "stroke_end_rewrite": None, "single_start": None, "center_guards": None, "refine": None,
+                      "best_of": None}
         saved = dict(state.get("config") or {}, **after_loop)
         saved.setdefault("fallback_guard_atoms", None)  # written before fallbacks existed
         saved.setdefault("objective_weight", 1.0)  # written before the weight existed: the full objective
