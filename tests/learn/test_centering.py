@@ -87,3 +87,5 @@ def test_the_learner_centers_only_when_asked():
     assert centered.machine == expected and centered.centered == tuple(moved)
     assert centered.seconds["centering"] > 0.0
     assert {"centered_guards"} <= set(centered.summary())
+    # Limited to the distractor x, it leaves the learned machine as it is.
+    assert center_learned_guards(env, plain.machine, seed=0, config=small, features=("x",)) == (plain.machine, [])

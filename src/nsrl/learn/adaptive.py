@@ -515,14 +515,16 @@ def tighten_clearances(env: Env, machine: StateMachine, seed: int, margin: float
     return _Run(env, cfg, seed).tighten(machine, margin)
 
 
-def center_learned_guards(env: Env, machine: StateMachine, seed: int, config: AdaptiveConfig | None = None
-                          ) -> tuple[StateMachine, list[CenteredAtom]]:
+def center_learned_guards(env: Env, machine: StateMachine, seed: int, config: AdaptiveConfig | None = None,
+                          features: tuple[str, ...] | None = None) -> tuple[StateMachine, list[CenteredAtom]]:
     """Guard centering exactly as :meth:`AdaptiveTeaching.fit` applies it after a run with
     ``seed`` and ``config`` (the same validation episodes and caps), for studying it on a
-    learned machine without learning it again."""
+    learned machine without learning it again; ``features`` limits it to the atoms on those
+    features (``None``: all, as the learner does)."""
     cfg = (config or AdaptiveConfig.for_env(env)).resolved(env)
     run = _Run(env, cfg, seed)
-    return center_guards(env, machine, run.val_params, run.val_inits, run.validation_caps())
+    return center_guards(env, machine, run.val_params, run.val_inits, run.validation_caps(),
+                         _feature_indices(env, features))
 
 
 class _Run:
