@@ -11,10 +11,10 @@ from dataclasses import asdict, dataclass
 import jax
 import numpy as np
 
-from nsrl.envs.base import Env, EnvError, EvalCaps, SplitSpec
+from nsrl.envs.base import Array, Env, EnvError, EvalCaps, Params, SplitSpec
 from nsrl.programs.executor import compile_machine
 from nsrl.programs.statemachine import StateMachine
-from nsrl.rollout import RolloutOutcome, evaluate_batch
+from nsrl.rollout import RolloutOutcome, evaluate_batch, record_rollout
 
 
 @dataclass(frozen=True)
@@ -106,3 +106,40 @@ def _split_label(split) -> str:
     for k, v in split.items():
         parts.append(f"{k}={v}" if isinstance(v, (int, float)) else f"{k}={v[0]}:{v[1]}")
     return ",".join(parts)
+
+
+def success_rate(env: Env, machine: StateMachine, params: Params, inits: Array, caps: EvalCaps) -> float:
+    """The fraction of the episodes ``(params, inits)`` that ``machine`` solves under ``caps``."""
+    return float(np.asarray(evaluate_batch(env, compile_machine(machine), params, inits, caps).success).mean())
+
+
+@dataclass(frozen=True)
+class RecordedEpisodes:
+    """The first ``record_steps`` steps of a batch of episodes under one machine."""
+
+    features: np.ndarray  #: (n, T + 1, F), the features of every recorded state
+    modes: np.ndarray  #: (n, T), the mode active at each step
+    taken: np.ndarray  #: (n, T), whether the episode was still running at that step
+
+    def in_mode(self, mode: int) -> np.ndarray:
+        """Where ``mode`` is active, (n, T)."""
+        return (self.modes == mode) & self.taken
+
+    def switches(self, source: int, target: int) -> np.ndarray:
+        """The features of every state at which the machine switched from ``source`` to ``target``."""
+        fired = (self.modes[:, :-1] == source) & (self.modes[:, 1:] == target) & self.taken[:, 1:]
+        return self.features[:, 1:-1][fired]
+
+    def states_taken(self) -> np.ndarray:
+        """(n, T + 1): whether each recorded state was reached (the initial one always)."""
+        return np.concatenate([np.ones_like(self.taken[:, :1]), self.taken], axis=1)
+
+
+def record_episodes(env: Env, machine: StateMachine, params: Params, inits: Array, caps: EvalCaps,
+                    record_steps: int) -> RecordedEpisodes:
+    """Record the episodes ``(params, inits)`` of ``machine`` for at most ``record_steps`` steps."""
+    arrays = compile_machine(machine)
+    runs = jax.vmap(lambda p, x: record_rollout(env, arrays, p, x, caps, record_steps))(params, inits)
+    features = jax.vmap(jax.vmap(env.features, in_axes=(0, None)))(runs.states, params)
+    steps = np.arange(runs.modes.shape[1])[None, :]
+    return RecordedEpisodes(np.asarray(features), np.asarray(runs.modes), steps < np.asarray(runs.length)[:, None])

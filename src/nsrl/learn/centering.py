@@ -35,13 +35,12 @@ from __future__ import annotations
 from collections.abc import Collection, Iterator
 from dataclasses import asdict, dataclass, replace
 
-import jax
 import numpy as np
 
 from nsrl.envs.base import Array, Env, EvalCaps, Params
-from nsrl.programs.executor import compile_machine
+from nsrl.evaluation import record_episodes, success_rate
+from nsrl.learn.boundary import passing_boundary
 from nsrl.programs.statemachine import END, START, And, Guard, Or, StateMachine, Threshold
-from nsrl.rollout import evaluate_batch, record_rollout
 
 #: scan steps from the learned threshold to the edge of the feature's range, each side
 SCAN_STEPS = 6
@@ -111,11 +110,9 @@ def with_threshold(machine: StateMachine, edge: int, path: Path, threshold: floa
 def feature_ranges(env: Env, machine: StateMachine, params: Params, inits: Array, caps: EvalCaps
                    ) -> tuple[np.ndarray, np.ndarray]:
     """The smallest and largest value of each feature over the episodes ``(params, inits)``."""
-    arrays = compile_machine(machine)
-    runs = jax.vmap(lambda p, x: record_rollout(env, arrays, p, x, caps, caps.max_steps))(params, inits)
-    features = np.asarray(jax.vmap(jax.vmap(env.features, in_axes=(0, None)))(runs.states, params))
-    taken = np.arange(features.shape[1])[None] <= np.asarray(runs.length)[:, None]
-    return features[taken].min(axis=0), features[taken].max(axis=0)
+    recorded = record_episodes(env, machine, params, inits, caps, caps.max_steps)
+    reached = recorded.features[recorded.states_taken()]
+    return reached.min(axis=0), reached.max(axis=0)
 
 
 def _edge_of_success(keeps, learned: float, bound: float) -> tuple[float, bool]:
@@ -127,11 +124,7 @@ def _edge_of_success(keeps, learned: float, bound: float) -> tuple[float, bool]:
         if keeps(value):
             good = value
             continue
-        low, high = good, value
-        for _ in range(BISECTIONS):
-            middle = (low + high) / 2
-            low, high = (middle, high) if keeps(middle) else (low, middle)
-        return low, False
+        return passing_boundary(keeps, value, good, BISECTIONS), False
     return good, True
 
 
@@ -142,7 +135,7 @@ def center_guards(env: Env, machine: StateMachine, params: Params, inits: Array,
     over the episodes ``(params, inits)`` at least the learned machine's (module docstring).
     Returns the machine and the atoms moved."""
     def success(m: StateMachine) -> float:
-        return float(np.asarray(evaluate_batch(env, compile_machine(m), params, inits, caps).success).mean())
+        return success_rate(env, m, params, inits, caps)
 
     required = success(machine)
     if required == 0.0:

@@ -57,13 +57,12 @@ import math
 from collections.abc import Callable, Collection, Iterable
 from dataclasses import dataclass, replace
 
-import jax
 import numpy as np
 
 from nsrl.envs.base import Array, Env, EvalCaps, Params
-from nsrl.programs.executor import compile_machine
+from nsrl.evaluation import RecordedEpisodes, record_episodes, success_rate
+from nsrl.learn.boundary import passing_boundary
 from nsrl.programs.statemachine import START, StateMachine, Threshold, Transition
-from nsrl.rollout import evaluate_batch, record_rollout
 
 
 #: a guard is raised to ``c_safe + margin`` only if that moves it by more than this
@@ -105,52 +104,6 @@ class RewrittenGuard:
                 f"{self.threshold:.3f} (closest safe {self.closest_safe:.3f})")
 
 
-def _success_on(env: Env, params: Params, inits: Array, caps: EvalCaps):
-    def success(candidate: StateMachine) -> float:
-        outcome = evaluate_batch(env, compile_machine(candidate), params, inits, caps)
-        return float(np.asarray(outcome.success).mean())
-    return success
-
-
-def _smallest_passing(passes: Callable[[float], bool], low: float, high: float, steps: int) -> float:
-    """Bisection for the boundary between a failing ``low`` and a passing ``high``: the
-    smallest value found to pass after ``steps`` halvings."""
-    for _ in range(steps):
-        middle = 0.5 * (low + high)
-        if passes(middle):
-            high = middle
-        else:
-            low = middle
-    return high
-
-
-@dataclass(frozen=True)
-class _Recorded:
-    """The validation episodes' first ``record_steps`` steps under one machine."""
-
-    features: np.ndarray  #: (n, T + 1, F), the features of every recorded state
-    modes: np.ndarray  #: (n, T), the mode active at each step
-    taken: np.ndarray  #: (n, T), whether the episode was still running at that step
-
-    def in_mode(self, mode: int) -> np.ndarray:
-        """Where ``mode`` is active, (n, T)."""
-        return (self.modes == mode) & self.taken
-
-    def switches(self, source: int, target: int) -> np.ndarray:
-        """The features of every state at which the machine switched from ``source`` to ``target``."""
-        fired = (self.modes[:, :-1] == source) & (self.modes[:, 1:] == target) & self.taken[:, 1:]
-        return self.features[:, 1:-1][fired]
-
-
-def _record(env: Env, machine: StateMachine, params: Params, inits: Array, caps: EvalCaps,
-            record_steps: int) -> _Recorded:
-    arrays = compile_machine(machine)
-    runs = jax.vmap(lambda p, x: record_rollout(env, arrays, p, x, caps, record_steps))(params, inits)
-    features = jax.vmap(jax.vmap(env.features, in_axes=(0, None)))(runs.states, params)
-    steps = np.arange(runs.modes.shape[1])[None, :]
-    return _Recorded(np.asarray(features), np.asarray(runs.modes), steps < np.asarray(runs.length)[:, None])
-
-
 def _closest_safe_end(passes: Callable[[float], bool], largest: float, scan_points: int,
                       bisection_steps: int) -> float | None:
     """The smallest threshold that ``passes``: the first of ``scan_points`` evenly spaced
@@ -160,7 +113,7 @@ def _closest_safe_end(passes: Callable[[float], bool], largest: float, scan_poin
     if first is None:
         return None
     low = 0.0 if first == 0 else scan[first - 1]
-    return _smallest_passing(passes, low, scan[first], bisection_steps)
+    return passing_boundary(passes, low, scan[first], bisection_steps)
 
 
 def _end_on_approach(env: Env, machine: StateMachine, edge: Transition,
@@ -194,19 +147,19 @@ def _end_on_approach(env: Env, machine: StateMachine, edge: Transition,
 def _rewrite_edges(env: Env, machine: StateMachine, params: Params, inits: Array, caps: EvalCaps, margin: float,
                    scan_points: int, bisection_steps: int, record_steps: int,
                    eligible: Callable[[Transition], bool],
-                   candidates: Callable[[StateMachine, Transition, _Recorded], Iterable[tuple[int, float, float]]]
+                   candidates: Callable[[StateMachine, Transition, RecordedEpisodes], Iterable[tuple[int, float, float]]]
                    ) -> tuple[StateMachine, list[RewrittenGuard]]:
     """The rewrites' shared loop: each ``eligible`` edge, in the machine's order, ends on the
     first of its ``candidates`` that works (:func:`_end_on_approach`), read from the
     validation episodes under the machine as rewritten so far."""
-    success = _success_on(env, params, inits, caps)
+    success = lambda candidate: success_rate(env, candidate, params, inits, caps)
     required = success(machine)
     changes: list[RewrittenGuard] = []
-    recorded: _Recorded | None = None  # of the current machine; recorded again after each rewrite
+    recorded: RecordedEpisodes | None = None  # of the current machine; recorded again after each rewrite
     for transition in machine.transitions:
         if transition.source == START or not isinstance(transition.guard, Threshold) or not eligible(transition):
             continue
-        recorded = recorded or _record(env, machine, params, inits, caps, record_steps)
+        recorded = recorded or record_episodes(env, machine, params, inits, caps, record_steps)
         rewrite = _end_on_approach(env, machine, transition, candidates(machine, transition, recorded), success,
                                    required, margin, scan_points, bisection_steps)
         if rewrite is not None:
@@ -240,7 +193,7 @@ def rewrite_receding_guards(env: Env, machine: StateMachine, params: Params, ini
     def receding(edge: Transition) -> bool:
         return edge.guard.op == ">=" and edge.guard.feature in clearance  # type: ignore[union-attr]
 
-    def others(current: StateMachine, edge: Transition, recorded: _Recorded):
+    def others(current: StateMachine, edge: Transition, recorded: RecordedEpisodes):
         seen = recorded.features[:, :-1][recorded.in_mode(current.mode_index(edge.source))]
         return ((f, float(seen[:, f].max()) if len(seen) else 0.0, math.inf)
                 for f in clearance if f != edge.guard.feature)  # type: ignore[union-attr]
@@ -272,7 +225,7 @@ def rewrite_stroke_ends(env: Env, machine: StateMachine, params: Params, inits: 
     def on_own_state(edge: Transition) -> bool:
         return edge.guard.feature not in clearance  # type: ignore[union-attr]
 
-    def approached(current: StateMachine, edge: Transition, recorded: _Recorded):
+    def approached(current: StateMachine, edge: Transition, recorded: RecordedEpisodes):
         source = current.mode_index(edge.source)
         active = recorded.in_mode(source)
         ends = recorded.switches(source, current.mode_index(edge.target))
@@ -306,7 +259,7 @@ def tighten_clearance_guards(env: Env, machine: StateMachine, params: Params, in
     clearance = {env.feature_index(name) for name in env.clearance_features}
     if not clearance:
         return machine, []
-    success = _success_on(env, params, inits, caps)
+    success = lambda candidate: success_rate(env, candidate, params, inits, caps)
     required = success(machine)
     changes: list[TightenedGuard] = []
     for transition in machine.transitions:
@@ -323,7 +276,7 @@ def tighten_clearance_guards(env: Env, machine: StateMachine, params: Params, in
         if success(with_threshold(low)) >= required:
             high = low
         else:
-            high = _smallest_passing(lambda v: success(with_threshold(v)) >= required, low, high, bisection_steps)
+            high = passing_boundary(lambda v: success(with_threshold(v)) >= required, low, high, bisection_steps)
         tightened = high + margin
         if tightened < guard.threshold or (tightened > guard.threshold + RAISE_TOLERANCE
                                            and success(with_threshold(tightened)) >= required):

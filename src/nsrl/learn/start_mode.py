@@ -31,7 +31,8 @@ import numpy as np
 from nsrl.envs.base import Array, Env, EvalCaps, Params
 from nsrl.programs.executor import compile_machine
 from nsrl.programs.statemachine import END, START, StateMachine, guard_to_text
-from nsrl.rollout import evaluate_batch, record_rollout
+from nsrl.evaluation import success_rate
+from nsrl.rollout import record_rollout
 
 
 @dataclass(frozen=True)
@@ -72,10 +73,7 @@ def keep_majority_start(env: Env, machine: StateMachine, params: Params, inits: 
     kept = tuple(t for t in machine.transitions if t.source != START or t.target == major)
     candidate = replace(machine, transitions=kept)
 
-    def success(m: StateMachine) -> float:
-        return float(np.asarray(evaluate_batch(env, compile_machine(m), params, inits, caps).success).mean())
-
-    if success(candidate) < success(machine):
+    if success_rate(env, candidate, params, inits, caps) < success_rate(env, machine, params, inits, caps):
         return machine, None
     dropped = tuple(f"start → {t.target} if {guard_to_text(t.guard, machine.feature_names)}"
                     for t in starts if t.target != major)
