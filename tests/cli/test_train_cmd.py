@@ -54,6 +54,18 @@ def test_restart_cost_flag_and_the_swimmer_default():
     assert _config("pendulum", "--out", "unused", "--restart-cost", "off").restart_cost is None
 
 
+def test_the_swimmer_learns_toward_20_units_and_stops_once_solved_and_stalled():
+    """Session 30: the loop aims past the training split's goal of 8, keeps the student that
+    swims farthest, and stops one iteration after it last improved once it solves the split."""
+    cfg = _config("swimmer", "--out", "unused")
+    assert cfg.learn_params == (("distance", 20.0),) and cfg.solved_patience == 1 and cfg.max_iterations == 8
+    assert _config("swimmer", "--out", "unused", "--learn-param", "none").learn_params == ()
+    assert _config("swimmer", "--out", "unused", "--solved-patience", "off").solved_patience is None
+    assert _config("pendulum", "--out", "unused").solved_patience is None
+    assert _config("pendulum", "--out", "unused", "--solved-patience", "2").solved_patience == 2
+    assert _config("pendulum", "--out", "unused").learn_params == ()
+
+
 def test_refine_generations_flag_sets_the_refinement():
     assert _config("acrobot", "--out", "unused").refine.generations == DEFAULT_REFINE_GENERATIONS == 40
     assert _config("acrobot", "--out", "unused", "--refine-generations", "0").refine.generations == 0

@@ -141,3 +141,14 @@ def test_post_processing_episodes_take_the_refine_params_over_the_learn_params()
     assert both.learn_split["angle_limit"] == (0.13, 0.13) and both.refine_split["angle_limit"] == (0.15, 0.15)
     with pytest.raises(UserInputError, match="unknown parameter 'angle'"):
         AdaptiveConfig(refine=RefineConfig(learn_params=(("angle", 0.1),))).resolved(cartpole)
+
+
+def test_the_swimmer_validates_toward_20_units_and_reports_its_training_split_at_8():
+    """The swimmer's learn_params move only the learning episodes' goal (session 30): its
+    validation episodes ask for x ≥ 20, the training split that eval reports for x ≥ 8."""
+    env = make("swimmer")
+    cfg = AdaptiveConfig.for_env(env).resolved(env)
+    run = _Run(env, replace(cfg, validation_rollouts=4), seed=0)
+    assert run.learn_split["distance"] == (20.0, 20.0) and run.learn_split["link_length"] == (1.0, 1.0)
+    np.testing.assert_array_equal(np.asarray(run.val_params["distance"]), 20.0)
+    assert env.resolve_split("train")["distance"] == (8.0, 8.0)

@@ -64,6 +64,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="restart from scratch when the best validation cost is still above C three "
                         "iterations after the last restart ('off': only after two iterations without "
                         "improvement; default: the benchmark's, off for the swimmer, 1 elsewhere)")
+    p.add_argument("--solved-patience", type=_depth_or_off, default=None, metavar="N",
+                   help="stop once the best student solves the training split's validation episodes and "
+                        "N iterations have not improved its validation cost (for --learn-param goals no "
+                        "student reaches; default: the benchmark's, 1 for the swimmer, off elsewhere)")
     p.add_argument("--teachers", type=int, default=None, help="training initial states per iteration (default 10)")
     p.add_argument("--teacher-restarts", type=int, default=None,
                    help="optimized plans per teacher, warm starts included (default 24; must exceed rho + 1)")
@@ -84,7 +88,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--learn-param", action="append", metavar="NAME=VALUE|NAME=LOW:HIGH",
                    help="fix or re-range an episode parameter while learning (teachers, validation, "
                         "refinement; repeatable); the reported training success keeps the training split "
-                        "(default: the benchmark's, angle_limit=0.13 for the cartpole, none elsewhere; "
+                        "(default: the benchmark's, angle_limit=0.13 for the cartpole, distance=20 for the "
+                        "swimmer, none elsewhere; "
                         "'none' drops the benchmark's)")
     p.add_argument("--refine-param", action="append", metavar="NAME=VALUE|NAME=LOW:HIGH",
                    help="fix or re-range an episode parameter for the guard search's, refinement's and "
@@ -208,6 +213,8 @@ def config_from_args(args: argparse.Namespace, env: Env) -> AdaptiveConfig:
                       else args.fallback_guard_depth)
     if args.guard_features is not None:
         cfg = replace(cfg, guard_features=None if args.guard_features == "all" else args.guard_features)
+    if args.solved_patience is not None:
+        cfg = replace(cfg, solved_patience=None if args.solved_patience == "off" else args.solved_patience)
     if args.validation_switches is not None:
         cfg = replace(cfg, validation_switches=None if args.validation_switches == "off"
                       else args.validation_switches)

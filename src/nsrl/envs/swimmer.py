@@ -359,10 +359,19 @@ class Swimmer(Env):
     # the fixed rule (still above 1 after three iterations) restarted seed 5 at 1.79 and
     # falling, and it learned nothing; without the rule it stops at 0.002 in iteration 7
     # and swims the test split.
+    # Learning aims at x ≥ 20 (the authors' swimmer4 setting, reference §3.8), not at the
+    # training split's 8, which stays the reported training success (session 30). With
+    # the goal at 8 the loop stopped at the first student that crawled 8 units in 50 s, and
+    # about one seed in two swam the test split. No student reaches 20, so the loop keeps
+    # the student that swims farthest in 50 s, and stops once that student solves the
+    # training split and one more iteration has not beaten it (solved_patience 1).
+    # BENCHMARKS.md, issue 4, session 30.
     learn_defaults = LearnDefaults(
         num_modes=4, num_segments=20, steps_per_segment=20, guard_depth=2, time_weight=0.0, objective_weight=0.0,
         budget=(("num_teachers", 4), ("rho", 4), ("reference_samples", 20), ("validation_rollouts", 20),
-                ("max_iterations", 8), ("restart_cost", None), ("prune_edges", False), ("teacher.method", "cem"),
+                ("max_iterations", 8), ("restart_cost", None), ("learn_params", (("distance", 20.0),)),
+                ("solved_patience", 1),
+                ("prune_edges", False), ("teacher.method", "cem"),
                 ("teacher.restarts", 6), ("teacher.iterations", 10), ("teacher.cem_population", 32),
                 ("teacher.cem_elites", 6), ("refine.generations", 0)),
     )

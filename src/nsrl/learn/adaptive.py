@@ -58,7 +58,7 @@ import numpy as np
 
 from nsrl.envs.base import Env, EvalCaps
 from nsrl.errors import UserInputError
-from nsrl.evaluation import sample_episodes
+from nsrl.evaluation import sample_episodes, success_rate
 from nsrl.learn.clearance import (RewrittenGuard, TightenedGuard, rewrite_receding_guards, rewrite_stroke_ends,
                                   tighten_clearance_guards)
 from nsrl.learn.em import ModeGaussians
@@ -118,6 +118,11 @@ class AdaptiveConfig:
     #: cost has not improved for two iterations. The swimmer's cost is the distance short of its
     #: goal (8 units), and a run still closing in (5.5, 2.7, 1.8) was restarted by it.
     restart_cost: float | None = 1.0
+    #: with ``learn_params`` that set a goal no student reaches (the swimmer learns toward
+    #: 20 units, its training split asks for 8): stop once the best student solves every
+    #: validation episode of the training split itself and the best validation cost has not
+    #: improved for this many iterations (``None``: only the rules of reference §2.5)
+    solved_patience: int | None = None
     #: EM restarts per iteration (see :func:`nsrl.learn.student.candidate_inits`); the student
     #: with the lowest validation cost is kept. 1 = EM from the previous student's modes only.
     #: On the car, 5 rescued one seed and broke two others (students that chatter between
@@ -228,6 +233,8 @@ class AdaptiveConfig:
             raise UserInputError(f"the objective weight must be a non-negative number, got {cfg.objective_weight}")
         if cfg.restart_cost is not None and not cfg.restart_cost >= 0:
             raise UserInputError(f"the restart cost must be non-negative, got {cfg.restart_cost}")
+        if cfg.solved_patience is not None and cfg.solved_patience < 1:
+            raise UserInputError(f"the patience must be a positive number of iterations, got {cfg.solved_patience}")
         if cfg.best_of < 1:
             raise UserInputError(f"the number of learning runs must be positive, got {cfg.best_of}")
         if cfg.clearance_margin is not None and not cfg.clearance_margin >= 0:
@@ -282,6 +289,9 @@ class IterationRecord:
     seconds_teacher: float
     seconds_student: float
     seconds_validation: float
+    #: success of the best student so far on the validation episodes of the training split
+    #: itself (``None`` unless ``solved_patience`` is set)
+    training_split_success: float | None = None
 
     @property
     def seconds(self) -> float:
@@ -542,6 +552,9 @@ class _Run:
         self.refine_split = env.resolve_split("train", cfg.post_processing_params())
         self.val_params, self.val_inits = sample_episodes(
             env, jax.random.fold_in(self.key, 10_000_000), self.learn_split, cfg.validation_rollouts)
+        #: the same episodes under the training split itself, for ``solved_patience``
+        self.split_params, self.split_inits = sample_episodes(
+            env, jax.random.fold_in(self.key, 10_000_000), "train", cfg.validation_rollouts)
         # Resumable state.
         self.iteration = 0
         self.since_restart = 0
@@ -552,6 +565,7 @@ class _Run:
         self.best_machine: StateMachine | None = None
         self.best_cost = np.inf
         self.best_success = 0.0  # validation success of the best student
+        self.best_split_success = 0.0  # its success on the training split itself (solved_patience)
         self.best_iteration = -1
         self.history: list[IterationRecord] = []
         self.last_data: SegmentData | None = None
@@ -645,13 +659,18 @@ class _Run:
         if improved:
             self.best_cost, self.best_machine, self.best_iteration = val_cost, self.student.machine, self.iteration
             self.best_success = val_success
+            if cfg.solved_patience is not None:
+                self.best_split_success = success_rate(env, self.best_machine, self.split_params, self.split_inits,
+                                                       self.validation_caps())
         self.worst = np.argsort(-val_costs, kind="stable")[:cfg.num_teachers]
         record = IterationRecord(
             iteration=self.iteration,
             teacher_loss=float(cost.mean()),
             teacher_success=float(((np.asarray(replays.safety) <= 0.05) & (np.asarray(replays.goal) < 0.1)).mean()),
             student_cost=self.student.cost, validation_cost=val_cost, validation_success=val_success,
-            restarted=False, seconds_teacher=t1 - t0, seconds_student=t2 - t1, seconds_validation=t3 - t2)
+            restarted=False, seconds_teacher=t1 - t0, seconds_student=t2 - t1,
+            seconds_validation=time.perf_counter() - t2,
+            training_split_success=self.best_split_success if cfg.solved_patience is not None else None)
         self.iteration += 1
         self.since_restart += 1
         self._stopping_rules(record)
@@ -770,6 +789,9 @@ class _Run:
             self.finished = True
         elif stale and self.best_cost < 0.1 and self.best_success >= 1.0:
             self.finished = True
+        elif (cfg.solved_patience is not None and self.best_split_success >= 1.0
+              and self.iteration - 1 - self.best_iteration >= cfg.solved_patience):
+            self.finished = True
         elif (stale and self.since_restart >= 2) or (
                 cfg.restart_cost is not None and self.best_cost > cfg.restart_cost and self.since_restart >= 3):
             # Restart from scratch: new teachers, no student (reference §2.5).
@@ -790,6 +812,7 @@ class _Run:
             "version": CHECKPOINT_VERSION, "env": self.env.name, "seed": self.seed,
             "config": self.cfg.to_dict(), "iteration": self.iteration, "since_restart": self.since_restart,
             "finished": self.finished, "best_cost": self.best_cost, "best_success": self.best_success,
+            "best_split_success": self.best_split_success,
             "best_iteration": self.best_iteration,
             "best_machine": None if self.best_machine is None else self.best_machine.to_dict(),
             "history": [asdict(r) for r in self.history],
@@ -823,7 +846,8 @@ class _Run:
         # A resumed run may raise the iteration limit; every other setting must match.
         # Refinement and clearance tightening run after the loop, so they may change too.
         # So may the number of learning runs: each run has its own checkpoint.
-        after_loop = {"max_iterations": None, "clearance_margin": None, "clearance_rewrite": None,
+        # The stopping patience may change as well: like the limit, it only decides when to stop.
+        after_loop = {"max_iterations": None, "solved_patience": None, "clearance_margin": None, "clearance_rewrite": None,
                       "stroke_end_rewrite": None, "single_start": None, "center_guards": None, "refine": None,
                       "best_of": None}
         saved = dict(state.get("config") or {}, **after_loop)
@@ -850,10 +874,15 @@ class _Run:
         self.iteration, self.since_restart = state["iteration"], state["since_restart"]
         self.best_cost, self.best_iteration = state["best_cost"], state["best_iteration"]
         self.best_success = state.get("best_success", 0.0)
+        self.best_split_success = state.get("best_split_success", 0.0)
         stopped_by_limit = state["finished"] and state["iteration"] >= state["config"]["max_iterations"]
         self.finished = state["finished"] and not (stopped_by_limit and self.iteration < self.cfg.max_iterations)
         self.best_machine = None if state["best_machine"] is None else StateMachine.from_dict(state["best_machine"])
         self.history = [IterationRecord(**r) for r in state["history"]]
+        if "best_split_success" not in state and self.cfg.solved_patience is not None and self.best_machine is not None:
+            # written before the patience rule (or with it off): score the best student now
+            self.best_split_success = success_rate(self.env, self.best_machine, self.split_params, self.split_inits,
+                                                   self.validation_caps())
         if state["student"] is not None:
             modes = ModeGaussians(arrays["mode_mean"], arrays["mode_var"], arrays["mode_prior"])
             self.student = Student(StateMachine.from_dict(state["student"]["machine"]), modes,
