@@ -15,7 +15,10 @@ improvement stop if the best cost is below 0.1 *and* the best student solves eve
 validation episode (the authors stop on the cost alone; we found runs that stopped with a
 student failing 14% of training episodes), otherwise restart from scratch; also restart if
 the best cost is above 1 (``restart_cost``; off for the swimmer) three iterations after the
-last restart. After each iteration half the teachers (``worst_teachers``) move to the worst validation episodes and the others
+last restart. Where ``learn_params`` set a goal no student reaches (the swimmer learns
+toward 20 units; its training split asks for 8), ``solved_patience`` stops the loop once the
+best student solves the training split itself and that many iterations have not beaten it.
+After each iteration half the teachers (``worst_teachers``) move to the worst validation episodes and the others
 get fresh training states; each fitted student loses every transition whose removal does not
 raise its validation cost (``prune_edges``).
 
