@@ -656,7 +656,6 @@ class _Run:
                 val_success = float(np.asarray(outcome.success).mean())
                 self.student = candidate
         val_cost = best_key[1]
-        t3 = time.perf_counter()
 
         improved = val_cost < self.best_cost - 1e-9
         if improved:
