@@ -97,12 +97,14 @@ def test_a_rover_run_toward_an_unreachable_goal_scores_its_training_split_and_re
                          teacher=TeacherConfig(restarts=6, screen=3, iterations=20), learn_params=(("D", 30.0),),
                          solved_patience=1, restart_cost=None).resolved(env)
     run = _Run(env, cfg, seed=0)
-    assert run.learn_split["D"] == (30.0, 30.0) and run.split_params["D"].min() >= 1.5
+    assert run.learn_split["D"] == (30.0, 30.0)
     while not run.finished:
         record = run.iterate()
         assert record.training_split_success is not None and 0.0 <= record.training_split_success <= 1.0
         assert record.validation_success == 0.0  # nobody drives 30 units
     assert record.training_split_success == run.best_split_success
+    split_params, _ = run._split_episodes
+    assert float(split_params["D"].max()) < 30.0  # the training split's own goals, not the learning goal
     if run.iteration < cfg.max_iterations:  # stopped by the patience rule
         assert run.best_split_success == 1.0 and run.best_iteration < run.iteration - 1
     path = tmp_path / "ckpt.json"
@@ -119,6 +121,12 @@ def test_a_rover_run_toward_an_unreachable_goal_scores_its_training_split_and_re
     older = _Run(env, cfg, seed=0)
     older.load(path)
     assert older.best_split_success == run.best_split_success
-    # without the rule the same configuration records nothing extra
+    # without the rule the same configuration records nothing extra and draws no split episodes
     plain = _Run(env, replace(cfg, solved_patience=None, max_iterations=1), seed=0)
     assert plain.iterate().training_split_success is None
+    assert plain.best_split_success is None and plain._split_episodes is None
+    # resumed with the rule switched on, that checkpoint's best student is scored on loading
+    plain.save(path)
+    switched_on = _Run(env, replace(cfg, max_iterations=1), seed=0)
+    switched_on.load(path)
+    assert switched_on.best_split_success is not None and 0.0 <= switched_on.best_split_success <= 1.0

@@ -555,9 +555,6 @@ class _Run:
         self.refine_split = env.resolve_split("train", cfg.post_processing_params())
         self.val_params, self.val_inits = sample_episodes(
             env, jax.random.fold_in(self.key, 10_000_000), self.learn_split, cfg.validation_rollouts)
-        #: the same episodes under the training split itself, for ``solved_patience``
-        self.split_params, self.split_inits = sample_episodes(
-            env, jax.random.fold_in(self.key, 10_000_000), "train", cfg.validation_rollouts)
         # Resumable state.
         self.iteration = 0
         self.since_restart = 0
@@ -568,7 +565,9 @@ class _Run:
         self.best_machine: StateMachine | None = None
         self.best_cost = np.inf
         self.best_success = 0.0  # validation success of the best student
-        self.best_split_success = 0.0  # its success on the training split itself (solved_patience)
+        #: its success on the training split itself; scored only under ``solved_patience``
+        self.best_split_success: float | None = None
+        self._split_episodes: tuple[dict, jax.Array] | None = None
         self.best_iteration = -1
         self.history: list[IterationRecord] = []
         self.last_data: SegmentData | None = None
@@ -661,9 +660,7 @@ class _Run:
         if improved:
             self.best_cost, self.best_machine, self.best_iteration = val_cost, self.student.machine, self.iteration
             self.best_success = val_success
-            if cfg.solved_patience is not None:
-                self.best_split_success = success_rate(env, self.best_machine, self.split_params, self.split_inits,
-                                                       self.validation_caps())
+            self.best_split_success = self._score_on_training_split() if cfg.solved_patience is not None else None
         self.worst = np.argsort(-val_costs, kind="stable")[:cfg.num_teachers]
         record = IterationRecord(
             iteration=self.iteration,
@@ -672,7 +669,7 @@ class _Run:
             student_cost=self.student.cost, validation_cost=val_cost, validation_success=val_success,
             restarted=False, seconds_teacher=t1 - t0, seconds_student=t2 - t1,
             seconds_validation=time.perf_counter() - t2,
-            training_split_success=self.best_split_success if cfg.solved_patience is not None else None)
+            training_split_success=self.best_split_success)
         self.iteration += 1
         self.since_restart += 1
         self._stopping_rules(record)
@@ -784,6 +781,16 @@ class _Run:
         return EvalCaps(max_switches=min(caps.max_switches, 3 * self.cfg.segments),
                         steps_per_mode=caps.steps_per_mode, max_steps=min(caps.max_steps, 3 * self.horizon))
 
+    def _score_on_training_split(self) -> float:
+        """Success of the best student on the validation episodes drawn from the training split
+        itself (not ``learn_params``), for ``solved_patience``; the same seed as the validation
+        episodes, drawn on first use."""
+        if self._split_episodes is None:
+            self._split_episodes = sample_episodes(
+                self.env, jax.random.fold_in(self.key, 10_000_000), "train", self.cfg.validation_rollouts)
+        params, inits = self._split_episodes
+        return success_rate(self.env, self.best_machine, params, inits, self.validation_caps())
+
     def _stopping_rules(self, record: IterationRecord) -> None:
         cfg = self.cfg
         stale = self.iteration - 1 - self.best_iteration >= 2
@@ -791,7 +798,7 @@ class _Run:
             self.finished = True
         elif stale and self.best_cost < 0.1 and self.best_success >= 1.0:
             self.finished = True
-        elif (cfg.solved_patience is not None and self.best_split_success >= 1.0
+        elif (cfg.solved_patience is not None and (self.best_split_success or 0.0) >= 1.0
               and self.iteration - 1 - self.best_iteration >= cfg.solved_patience):
             self.finished = True
         elif (stale and self.since_restart >= 2) or (
@@ -876,15 +883,14 @@ class _Run:
         self.iteration, self.since_restart = state["iteration"], state["since_restart"]
         self.best_cost, self.best_iteration = state["best_cost"], state["best_iteration"]
         self.best_success = state.get("best_success", 0.0)
-        self.best_split_success = state.get("best_split_success", 0.0)
+        self.best_split_success = state.get("best_split_success")
         stopped_by_limit = state["finished"] and state["iteration"] >= state["config"]["max_iterations"]
         self.finished = state["finished"] and not (stopped_by_limit and self.iteration < self.cfg.max_iterations)
         self.best_machine = None if state["best_machine"] is None else StateMachine.from_dict(state["best_machine"])
         self.history = [IterationRecord(**r) for r in state["history"]]
-        if "best_split_success" not in state and self.cfg.solved_patience is not None and self.best_machine is not None:
-            # written before the patience rule (or with it off): score the best student now
-            self.best_split_success = success_rate(self.env, self.best_machine, self.split_params, self.split_inits,
-                                                   self.validation_caps())
+        if self.best_split_success is None and self.cfg.solved_patience is not None and self.best_machine is not None:
+            # written before the patience rule, or with it off: score the best student now
+            self.best_split_success = self._score_on_training_split()
         if state["student"] is not None:
             modes = ModeGaussians(arrays["mode_mean"], arrays["mode_var"], arrays["mode_prior"])
             self.student = Student(StateMachine.from_dict(state["student"]["machine"]), modes,
