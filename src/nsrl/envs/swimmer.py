@@ -365,7 +365,8 @@ class Swimmer(Env):
     # about one seed in two swam the test split. No student reaches 20, so the loop keeps
     # the student that swims farthest in 50 s, and stops once that student solves the
     # training split and one more iteration has not beaten it (solved_patience 1).
-    # BENCHMARKS.md, issue 4, session 30.
+    # BENCHMARKS.md, issue 4, session 30. Over seeds 0–20 it meets the test target as
+    # often as the goal of 8 (10 of 21 each, mean 0.555 against 0.507; session 31).
     learn_defaults = LearnDefaults(
         num_modes=4, num_segments=20, steps_per_segment=20, guard_depth=2, time_weight=0.0, objective_weight=0.0,
         budget=(("num_teachers", 4), ("rho", 4), ("reference_samples", 20), ("validation_rollouts", 20),
